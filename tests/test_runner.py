@@ -1,0 +1,211 @@
+"""The whole job on small synthetic videos: the on-disk contract, resume, shards, failures, scores."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from vis_annotate.cli import main
+from vis_annotate.config import resolve_config
+from vis_annotate.evaluate import evaluate_mots
+from vis_annotate.runner import STATE, merge, parse_shard, run, status
+from vis_annotate.synth import generate
+from vis_annotate.writers.mots import read_mots
+
+FRAMES, H, W = 10, 128, 416
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("synth")
+    generate(root, preset="clean", sequences=3, frames=FRAMES, height=H, width=W, seed=3)
+    return root
+
+
+def config(synth: Path, out: Path, **kw):
+    return resolve_config("folder", synth / "input", out, detections=str(synth / "detections.json"), **kw)
+
+
+@pytest.fixture(scope="module")
+def dataset(synth, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("out")
+    summary = run(config(synth, out), progress=False)
+    assert summary.failed == [] and summary.merged
+    return out
+
+
+def test_writes_the_insta_dm_contract(synth, dataset):
+    names = sorted(p.name for p in (synth / "input").iterdir())
+    for name in names:
+        stems = sorted(p.stem for p in (synth / "input" / name).glob("*.png"))
+        jpgs = sorted((dataset / "image" / name).glob("*.jpg"))
+        assert [p.stem for p in jpgs] == stems
+        K = np.genfromtxt(dataset / "image" / name / "cam.txt").reshape(3, 3)
+        np.testing.assert_allclose(K, np.loadtxt(synth / "input" / name / "cam.txt"), rtol=1e-6)
+        for sub in ("flow_f", "flow_b"):
+            flos = sorted((dataset / sub / name).glob("*.flo"))
+            assert [p.stem for p in flos] == stems[:-1]
+            flow = cv2.readOpticalFlow(str(flos[0]))
+            assert flow.shape == (H, W, 2)
+        for stem in stems:
+            seg = np.load(dataset / "segmentation" / name / f"{stem}.npy")
+            assert seg.dtype == np.uint8 and seg.shape[1:] == (H, W) and not seg[0].any()
+            area = seg[1:].reshape(len(seg) - 1, -1).sum(1)
+            assert list(area) == sorted(area, reverse=True)
+            ids = cv2.imread(str(dataset / "instances" / name / f"{stem}.png"), cv2.IMREAD_UNCHANGED)
+            assert ids.dtype == np.uint16
+            # The same masks in both files.
+            assert (ids > 0).sum() == seg[1:].sum() and seg[1:].sum(0).max() <= 1
+    for split in ("train.txt", "val.txt"):
+        text = (dataset / split).read_text()
+        assert text == "" or text.endswith("\n")
+    listed = (dataset / "train.txt").read_text().split() + (dataset / "val.txt").read_text().split()
+    assert sorted(listed) == names
+    manifest = json.loads((dataset / "manifest.json").read_text())
+    assert sorted(manifest["sequences"]) == names and manifest["config"]["tau"] == 0.5
+    assert manifest["totals"]["frames"] == 3 * FRAMES
+
+
+def test_mots_and_youtube_vis_agree_with_instance_maps(dataset):
+    ytvis = json.loads((dataset / "youtube_vis.json").read_text())
+    assert [v["id"] for v in ytvis["videos"]] == [1, 2, 3]
+    for video in ytvis["videos"]:
+        name = video["file_names"][0].split("/")[0]
+        objects = read_mots(dataset / "mots" / f"{name}.txt")
+        for obj in objects:
+            stem = video["file_names"][obj.frame].split("/")[1].removesuffix(".jpg")
+            ids = cv2.imread(str(dataset / "instances" / name / f"{stem}.png"), cv2.IMREAD_UNCHANGED)
+            np.testing.assert_array_equal(obj.mask(), ids == obj.object_id)
+        tracks = {o.track_id for o in objects}
+        assert len([a for a in ytvis["annotations"] if a["video_id"] == video["id"]]) == len(tracks)
+
+
+def test_track_ids_are_ordered_by_size(dataset):
+    for path in (dataset / "mots").glob("*.txt"):
+        biggest: dict[int, int] = {}
+        for o in read_mots(path):
+            biggest[o.track_id] = max(biggest.get(o.track_id, 0), int(o.mask().sum()))
+        ids = sorted(biggest)
+        assert ids == list(range(1, len(ids) + 1))
+        assert [biggest[i] for i in ids] == sorted(biggest.values(), reverse=True)
+
+
+def test_clean_videos_score_high(synth, dataset):
+    scores = evaluate_mots(synth / "gt", dataset / "mots")
+    assert scores["missing"] == []
+    assert scores["average"]["HOTA"] > 0.8 and scores["average"]["IDF1"] > 0.85
+
+
+def test_resume_skips_done_and_reuses_flow_for_new_tau(synth, dataset, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(dataset, out)
+    again = run(config(synth, out), progress=False)
+    assert again.done == [] and len(again.skipped) == 3
+    retuned = run(config(synth, out, tau=0.6), progress=False)
+    assert len(retuned.done) == 3
+    for name in retuned.done:
+        stats = json.loads((out / STATE / name / "done.json").read_text())
+        assert stats["flow_cached"]
+    assert json.loads((out / "manifest.json").read_text())["config"]["tau"] == 0.6
+
+
+def test_shards_merge_when_the_last_one_finishes(synth, tmp_path):
+    out = tmp_path / "out"
+    cfg = config(synth, out)
+    first = run(cfg, shard=(0, 2), progress=False)
+    assert len(first.done) == 2 and not first.merged
+    assert not (out / "youtube_vis.json").exists()
+    assert status(cfg)["pending"] == ["seq0001"]
+    second = run(cfg, shard=(1, 2), progress=False)
+    assert second.done == ["seq0001"] and second.merged
+    assert (out / "youtube_vis.json").is_file()
+
+
+def test_parallel_jobs_write_the_same_files(synth, dataset, tmp_path):
+    out = tmp_path / "out"
+    run(config(synth, out), jobs=2, progress=False)
+    for sub in ("mots", "instances", "segmentation"):
+        for a in sorted((dataset / sub).rglob("*.*")):
+            b = out / a.relative_to(dataset)
+            assert a.read_bytes() == b.read_bytes(), b
+
+
+def test_a_broken_frame_fails_its_sequence_only(synth, tmp_path):
+    broken = tmp_path / "input"
+    shutil.copytree(synth / "input", broken)
+    (broken / "seq0001" / "000004.png").write_bytes(b"garbage")
+    out = tmp_path / "out"
+    cfg = resolve_config("folder", broken, out, detections=str(synth / "detections.json"))
+    summary = run(cfg, progress=False)
+    assert summary.failed == ["seq0001"] and sorted(summary.done) == ["seq0000", "seq0002"]
+    failure = json.loads((out / STATE / "seq0001" / "failed.json").read_text())
+    assert "000004.png: cannot be read" in failure["error"]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert list(manifest["failed"]) == ["seq0001"]
+    listed = (out / "train.txt").read_text().split() + (out / "val.txt").read_text().split()
+    assert "seq0001" not in listed
+    # Fixing the frame and running again finishes only the failed sequence.
+    shutil.copy(synth / "input" / "seq0001" / "000004.png", broken / "seq0001" / "000004.png")
+    again = run(cfg, progress=False)
+    assert again.done == ["seq0001"] and again.failed == []
+
+
+def test_parse_shard(monkeypatch):
+    assert parse_shard("1/4") == (1, 4)
+    for bad in ("4/4", "x/2", "1"):
+        with pytest.raises(ValueError, match="--shard"):
+            parse_shard(bad)
+    monkeypatch.setenv("SLURM_ARRAY_TASK_ID", "2")
+    monkeypatch.setenv("SLURM_ARRAY_TASK_COUNT", "3")
+    assert parse_shard(None) == (2, 3)
+
+
+def test_cli_run_evaluate_and_errors(synth, tmp_path):
+    runner = CliRunner()
+    out = tmp_path / "out"
+    args = ["run", "--dataset", "folder", "--input", str(synth / "input"), "--output", str(out)]
+    args += ["--detections", str(synth / "detections.json"), "--flow", "dis", "--tau", "0.5"]
+    result = runner.invoke(main, args)
+    assert result.exit_code == 0, result.output
+    assert "3 annotated" in result.output
+    result = runner.invoke(main, ["evaluate", "--gt", str(synth / "gt"), "--results", str(out / "mots")])
+    assert result.exit_code == 0 and "HOTA" in result.output
+    result = runner.invoke(main, ["run", "--input", str(synth / "input"), "--output", str(out)])
+    assert result.exit_code == 2 and "--detections" in result.output
+    result = runner.invoke(main, args + ["--tau", "1.5"])
+    assert result.exit_code == 2 and "--tau" in result.output
+    result = runner.invoke(main, args[:-4] + ["--dataset", "nope"])
+    assert result.exit_code == 2 and "unknown dataset preset" in result.output
+    result = runner.invoke(main, args + ["--dry-run"])
+    assert result.exit_code == 0 and "skip" in result.output
+
+
+def test_help_does_not_import_torch():
+    code = "import sys; from vis_annotate.cli import main; import vis_annotate.runner; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_presets_load_from_the_package():
+    from vis_annotate.config import load_preset, preset_names
+
+    assert {"folder", "kitti", "cityscapes", "synthetic"} <= set(preset_names())
+    assert load_preset("kitti")["height"] == 256 and load_preset("kitti")["segmenter"] == "maskrcnn"
+
+
+def test_noisy_videos_meet_the_tracking_bar(tmp_path):
+    """Regression guard on a noisy set (not the sets the defaults were chosen on)."""
+    data = tmp_path / "noisy"
+    generate(data, preset="noisy", sequences=2, frames=30, height=H, width=W, seed=11)
+    out = tmp_path / "out"
+    run(resolve_config("folder", data / "input", out, detections=str(data / "detections.json")), progress=False)
+    avg = evaluate_mots(data / "gt", out / "mots")["average"]
+    assert avg["AssA"] > 0.7 and avg["IDF1"] > 0.75, avg

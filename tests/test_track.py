@@ -1,0 +1,235 @@
+"""The tracker on hand-built scenes whose tracks are known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from scenes import Box, Scene, id_of
+from vis_annotate.instances import Detections
+from vis_annotate.track import MaskTracker, TrackerConfig, canonical_order, track_sequence
+
+PERSON, CAR = 1, 3
+
+
+def run(scene: Scene, config: TrackerConfig = TrackerConfig(), drop: dict[int, set[int]] | None = None, flows=None):
+    drop = drop or {}
+    dets = [scene.detections(t, drop.get(t, set())) for t in range(scene.frames)]
+    flows = flows if flows is not None else [scene.flows(t) for t in range(scene.frames - 1)]
+    return track_sequence(dets, flows, config)
+
+
+def gt_ids(scene: Scene, tracked, box: int, min_iou: float = 0.5) -> list[int | None]:
+    """The track id given to ``box`` in each frame where it is visible."""
+    ids = []
+    for t in range(scene.frames):
+        m = scene.visible(t)[box]
+        if m.sum() > 0:
+            ids.append(id_of(tracked[t], m, min_iou))
+    return ids
+
+
+def assert_one_id(ids: list[int | None]) -> int:
+    assert None not in ids, f"box not tracked in some frame: {ids}"
+    assert len(set(ids)) == 1, f"box changed id: {ids}"
+    return ids[0]
+
+
+def test_crossing_pedestrians_keep_their_ids():
+    scene = Scene(
+        frames=16,
+        boxes=[
+            Box(PERSON, x=10, y=20, w=8, h=30, vx=4, z=0),
+            Box(PERSON, x=78, y=22, w=8, h=30, vx=-4, z=1),
+        ],
+    )
+    tracked = run(scene)
+    # While crossing, the far pedestrian is hidden; ids before and after must agree.
+    a = assert_one_id([i for i in gt_ids(scene, tracked, 0) if i is not None])
+    b = assert_one_id(gt_ids(scene, tracked, 1))
+    assert a != b
+
+
+def test_missed_detections_are_bridged_and_filled():
+    scene = Scene(frames=12, boxes=[Box(CAR, x=5, y=10, w=30, h=16, vx=3)])
+    tracked = run(scene, drop={5: {0}, 6: {0}})
+    tid = assert_one_id(gt_ids(scene, tracked, 0, min_iou=0.8))
+    assert tid == 1
+
+
+def test_no_fill_without_gap_filling():
+    scene = Scene(frames=12, boxes=[Box(CAR, x=5, y=10, w=30, h=16, vx=3)])
+    tracked = run(scene, TrackerConfig(fill_gaps=False), drop={5: {0}})
+    assert len(tracked[5]) == 0
+    assert tracked[4].track_ids.tolist() == tracked[6].track_ids.tolist() == [1]
+
+
+def test_short_full_occlusion_relinks():
+    # A pedestrian walks behind a parked car for a few frames and comes out the other side.
+    scene = Scene(
+        frames=20,
+        boxes=[
+            Box(PERSON, x=2, y=20, w=8, h=24, vx=3, z=0),
+            Box(CAR, x=30, y=10, w=24, h=40, z=1),
+        ],
+    )
+    tracked = run(scene, TrackerConfig(max_lost=8))
+    ids = [i for i in gt_ids(scene, tracked, 0, min_iou=0.3) if i is not None]
+    assert_one_id(ids)
+    hidden = [t for t in range(scene.frames) if scene.visible(t)[0].sum() == 0]
+    assert hidden, "the scene must hide the pedestrian for some frames"
+
+
+def test_lost_track_expires_after_max_lost():
+    scene = Scene(frames=14, boxes=[Box(CAR, x=5, y=10, w=30, h=16, vx=2)])
+    drops = {t: {0} for t in range(4, 9)}  # 5 missing frames
+    tracked = run(scene, TrackerConfig(max_lost=2), drop=drops)
+    before, after = tracked[3].track_ids.tolist(), tracked[9].track_ids.tolist()
+    assert len(before) == len(after) == 1 and before != after
+
+
+def test_entering_and_leaving_objects_get_new_ids_ordered_by_size():
+    scene = Scene(
+        frames=20,
+        boxes=[
+            Box(CAR, x=-20, y=5, w=24, h=12, vx=7),  # enters from the left, leaves right
+            Box(CAR, x=40, y=40, w=40, h=20, first=8),  # appears later, larger
+        ],
+    )
+    tracked = run(scene)
+    small = assert_one_id(gt_ids(scene, tracked, 0))
+    large = assert_one_id(gt_ids(scene, tracked, 1))
+    assert (large, small) == (1, 2)
+    assert len(tracked[0]) == 1 and len(tracked[-1]) == 1
+
+
+def test_camera_pan_keeps_static_objects():
+    scene = Scene(
+        frames=15,
+        pan=(-3.0, 0.5),
+        boxes=[Box(CAR, x=30, y=10, w=30, h=16), Box(PERSON, x=70, y=30, w=8, h=24)],
+    )
+    tracked = run(scene)
+    assert assert_one_id(gt_ids(scene, tracked, 0)) != assert_one_id(gt_ids(scene, tracked, 1))
+
+
+def test_classes_must_agree():
+    scene = Scene(frames=6, boxes=[Box(CAR, x=20, y=10, w=20, h=20)])
+    dets = [scene.detections(t) for t in range(6)]
+    # Frames 3.. label the same mask a person: a different track, not a link.
+    dets = [d if t < 3 else Detections(d.masks, np.array([PERSON]), d.scores) for t, d in enumerate(dets)]
+    tracked = track_sequence(dets, [scene.flows(t) for t in range(5)])
+    assert tracked[2].track_ids.tolist() != tracked[3].track_ids.tolist()
+
+
+def test_car_and_truck_labels_link():
+    scene = Scene(frames=6, boxes=[Box(CAR, x=20, y=10, w=20, h=20, vx=2)])
+    dets = [scene.detections(t) for t in range(6)]
+    dets = [d if t % 2 else Detections(d.masks, np.array([8]), d.scores) for t, d in enumerate(dets)]
+    tracked = track_sequence(dets, [scene.flows(t) for t in range(5)])
+    assert {int(f.track_ids[0]) for f in tracked} == {1}
+
+
+def test_velocity_cue_links_when_flow_is_wrong():
+    # A fast thin pedestrian; the flow is right for the first pair and then sees no motion.
+    scene = Scene(frames=10, boxes=[Box(PERSON, x=2, y=10, w=6, h=30, vx=5)])
+    zero = np.zeros((scene.height, scene.width, 2), np.float32)
+    flows = [scene.flows(0)] + [(zero, zero, None)] * (scene.frames - 2)
+    with_motion = run(scene, flows=flows)
+    paper_only = run(scene, TrackerConfig(motion=False, min_hits=1), flows=flows)
+    assert {int(f.track_ids[0]) for f in with_motion} == {1}
+    # The paper's rule follows the flow only: a new track at every frame after the first pair.
+    assert len({int(f.track_ids[0]) for f in paper_only}) == scene.frames - 1
+
+
+def test_result_does_not_depend_on_detection_order():
+    scene = Scene(
+        frames=10,
+        boxes=[
+            Box(PERSON, x=10, y=20, w=8, h=30, vx=3),
+            Box(CAR, x=40, y=5, w=30, h=15, vx=-2),
+            Box(PERSON, x=60, y=30, w=10, h=25, vx=-1, z=2),
+        ],
+    )
+    flows = [scene.flows(t) for t in range(scene.frames - 1)]
+    dets = [scene.detections(t) for t in range(scene.frames)]
+    rng = np.random.default_rng(0)
+    shuffled = [d.select(rng.permutation(len(d))) for d in dets]
+    a, b = track_sequence(dets, flows), track_sequence(shuffled, flows)
+    for fa, fb in zip(a, b):
+        oa, ob = np.argsort(fa.track_ids), np.argsort(fb.track_ids)
+        np.testing.assert_array_equal(fa.track_ids[oa], fb.track_ids[ob])
+        np.testing.assert_array_equal(fa.masks[oa], fb.masks[ob])
+
+
+def test_hungarian_beats_greedy_order():
+    # Track A's prediction overlaps detections 1 and 2, track B's only detection 2: the optimal
+    # assignment links A-1 and B-2 whatever the order of the detections.
+    h, w = 20, 60
+    m = lambda x0, x1: np.pad(np.ones((10, x1 - x0), bool), ((5, 5), (x0, w - x1)))  # noqa: E731
+    tracker = MaskTracker(TrackerConfig(motion=False))
+    zero = np.zeros((h, w, 2), np.float32)
+    first = Detections(np.stack([m(0, 20), m(22, 40)]), np.array([CAR, CAR]), np.array([0.9, 0.9], np.float32))
+    tracker.update(first)
+    second = Detections(np.stack([m(23, 40), m(2, 20)]), np.array([CAR, CAR]), np.array([0.9, 0.9], np.float32))
+    tracker.update(second, zero, zero)
+    tracked = tracker.finish()
+    first_ids = {id_of(tracked[0], mk) for mk in first.masks}
+    assert id_of(tracked[1], m(2, 20)) == id_of(tracked[0], m(0, 20))
+    assert id_of(tracked[1], m(23, 40)) == id_of(tracked[0], m(22, 40))
+    assert len(first_ids) == 2
+
+
+def test_output_masks_never_overlap_and_ids_unique():
+    scene = Scene(
+        frames=10,
+        boxes=[Box(CAR, x=10, y=10, w=40, h=30, vx=2), Box(PERSON, x=30, y=15, w=10, h=30, vx=-1, z=1)],
+    )
+    dets = [scene.detections(t) for t in range(scene.frames)]
+    # Dilate every detection by a pixel so that they overlap, as a segmenter's masks do.
+    import cv2
+
+    grown = [
+        Detections(np.stack([cv2.dilate(mk.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) for mk in d.masks]), d.category_ids, d.scores)
+        for d in dets
+    ]
+    tracked = track_sequence(grown, [scene.flows(t) for t in range(scene.frames - 1)])
+    for f in tracked:
+        assert f.masks.sum(axis=0).max() <= 1
+        assert len(set(f.track_ids.tolist())) == len(f)
+
+
+def test_duplicate_detections_are_suppressed():
+    scene = Scene(frames=5, boxes=[Box(CAR, x=10, y=10, w=30, h=20, vx=2)])
+    dets = []
+    for t in range(5):
+        d = scene.detections(t)
+        dets.append(Detections(np.concatenate([d.masks, d.masks]), np.array([CAR, 8]), np.array([0.9, 0.6], np.float32)))
+    tracked = track_sequence(dets, [scene.flows(t) for t in range(4)])
+    assert all(len(f) == 1 for f in tracked)
+    assert all(int(f.category_ids[0]) == CAR for f in tracked)
+
+
+def test_isolated_false_detection_is_dropped():
+    scene = Scene(frames=8, boxes=[Box(CAR, x=10, y=10, w=30, h=20, vx=2)])
+    dets = [scene.detections(t) for t in range(8)]
+    blob = np.zeros((1, scene.height, scene.width), bool)
+    blob[0, 50:56, 80:86] = True
+    dets[4] = Detections(np.concatenate([dets[4].masks, blob]), np.array([CAR, PERSON]), np.array([0.9, 0.5], np.float32))
+    tracked = track_sequence(dets, [scene.flows(t) for t in range(7)])
+    assert len(tracked[4]) == 1
+
+
+def test_canonical_order_is_a_permutation_invariant():
+    scene = Scene(frames=1, boxes=[Box(CAR, x=10, y=10, w=30, h=20), Box(PERSON, x=60, y=20, w=8, h=20)])
+    d = scene.detections(0)
+    a, b = canonical_order(d), canonical_order(d.select(np.array([1, 0])))
+    np.testing.assert_array_equal(a.masks, b.masks)
+
+
+def test_frame_size_change_is_an_error():
+    tracker = MaskTracker()
+    tracker.update(Detections.empty(10, 10))
+    with pytest.raises(ValueError, match="10x10"):
+        zero = np.zeros((12, 10, 2), np.float32)
+        tracker.update(Detections.empty(12, 10), zero, zero)

@@ -1,0 +1,211 @@
+"""``vis-annotate``: the command line. It parses, resolves the configuration and calls the library.
+
+Heavy imports (torch, the runner's stages) happen inside the commands, so ``--help`` is fast.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+
+import click
+
+EXAMPLES = """
+\b
+Examples:
+  vis-annotate demo
+  vis-annotate synth data/synth --preset noisy
+  vis-annotate run --dataset folder --input data/synth/input --output out \\
+      --detections data/synth/detections.json --flow dis --tau 0.5
+  vis-annotate run --dataset kitti --input kitti_256 --output kitti_vis --tau 0.5
+  vis-annotate evaluate --gt data/synth/gt --results out/mots
+  vis-annotate status --dataset folder --input data/synth/input --output out \\
+      --detections data/synth/detections.json
+"""
+
+
+class UserError(click.ClickException):
+    """An error in the input or the options: printed as one line, exit code 2."""
+
+    exit_code = 2
+
+
+def _run_options(f):
+    """Options shared by ``run``, ``status`` and ``merge`` (they must agree to find the same run)."""
+    options = [
+        click.option("--dataset", default="folder", show_default=True, help="preset in pipelines/ (see `vis-annotate presets`)"),
+        click.option("--input", "input_", required=True, type=click.Path(file_okay=False), help="input folder of sequences"),
+        click.option("--output", required=True, type=click.Path(file_okay=False), help="output dataset folder"),
+        click.option("--detections", type=click.Path(dir_okay=False), help="COCO JSON of detections (segmenter coco-json)"),
+        click.option("--segmenter", type=click.Choice(["coco-json", "maskrcnn"]), help="[preset] instance segmenter"),
+        click.option("--segmenter-weights", type=click.Path(dir_okay=False), help="Mask R-CNN state_dict file"),
+        click.option("--min-score", type=float, help="[preset: 0.5] drop detections scored below"),
+        click.option("--height", type=int, help="resize frames to this height (with --width); intrinsics follow"),
+        click.option("--width", type=int, help="resize frames to this width (with --height)"),
+        click.option("--flow", type=click.Choice(["dis", "raft"]), help="[preset] optical flow"),
+        click.option("--dis-preset", type=click.Choice(["ultrafast", "fast", "medium"]), help="[preset: medium] DIS speed/quality"),
+        click.option("--raft-weights", type=click.Path(dir_okay=False), help="RAFT state_dict file"),
+        click.option("--raft-iters", type=int, help="[preset: 12] RAFT refinement iterations"),
+        click.option("--occlusion", type=click.Choice(["instadm", "unflow"]), help="[preset: instadm] forward-backward rule"),
+        click.option("--tau", type=float, help="[preset: 0.5] IoU above which instances link"),
+        click.option("--max-lost", type=int, help="[preset: 5] frames a track may be unmatched and still re-link"),
+        click.option("--min-hits", type=int, help="[preset: 2] drop tracks matched in fewer frames"),
+        click.option("--motion/--no-motion", default=None, help="[default: on] median-flow and velocity cues besides the flow warp"),
+        click.option("--val-fraction", type=float, help="[preset: 0.1] share of drives in val.txt"),
+    ]
+    for option in reversed(options):
+        f = option(f)
+    return f
+
+
+def _config(dataset, input_, output, **kw):
+    from vis_annotate.config import resolve_config
+
+    try:
+        return resolve_config(dataset, input_, output, **kw)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
+@click.group(epilog=EXAMPLES, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(package_name="vis-annotate")
+@click.option("-v", "--verbose", is_flag=True, help="log every step")
+def main(verbose: bool) -> None:
+    """Turn videos into video instance segmentation datasets (KITTI-VIS / Cityscapes-VIS for
+    Insta-DM, KITTI-MOTS, YouTube-VIS)."""
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+
+
+@main.command(epilog=EXAMPLES)
+@_run_options
+@click.option("--jobs", type=int, default=1, show_default=True, help="sequences annotated in parallel")
+@click.option("--shard", help="K/N: this machine's share of the sorted sequences (0 <= K < N)")
+@click.option("--force", is_flag=True, help="redo sequences that are already done")
+@click.option("--fail-fast", is_flag=True, help="stop at the first failing sequence")
+@click.option("--dry-run", is_flag=True, help="print what would be done and exit")
+def run(jobs, shard, force, fail_fast, dry_run, **kw) -> None:
+    """Annotate every sequence of INPUT into the dataset OUTPUT (resumable)."""
+    from vis_annotate import runner
+
+    cfg = _config(**kw)
+    try:
+        shard_ = runner.parse_shard(shard)
+        if dry_run:
+            todo, done = runner.plan(cfg, shard_, force)
+            click.echo(f"shard {shard_[0]}/{shard_[1]}: {len(todo)} to annotate, {len(done)} already done")
+            for name in todo:
+                click.echo(f"  annotate {name}")
+            for name in done:
+                click.echo(f"  skip     {name}")
+            return
+        summary = runner.run(cfg, shard=shard_, jobs=jobs, force=force, fail_fast=fail_fast, progress=sys.stderr.isatty())
+    except (ValueError, FileNotFoundError) as e:
+        raise UserError(str(e)) from None
+    click.echo(
+        f"{len(summary.done)} annotated, {len(summary.skipped)} already done, {len(summary.failed)} failed"
+        + ("; dataset files written" if summary.merged else "; other shards pending, dataset files not written yet")
+    )
+    for name in summary.failed:
+        click.echo(f"  failed: {name} (see {Path(cfg.output) / runner.STATE / name / 'failed.json'})", err=True)
+    if summary.failed:
+        sys.exit(1)
+
+
+@main.command(epilog=EXAMPLES)
+@_run_options
+def status(**kw) -> None:
+    """Done / failed / pending sequences of a run, across all shards."""
+    from vis_annotate import runner
+
+    cfg = _config(**kw)
+    try:
+        states = runner.status(cfg)
+    except (ValueError, FileNotFoundError) as e:
+        raise UserError(str(e)) from None
+    for state, names in states.items():
+        click.echo(f"{state}: {len(names)}" + (f"  ({', '.join(names[:10])}{' ...' if len(names) > 10 else ''})" if names else ""))
+
+
+@main.command(epilog=EXAMPLES)
+@_run_options
+def merge(**kw) -> None:
+    """Write youtube_vis.json, train.txt/val.txt and manifest.json once all shards are done."""
+    from vis_annotate import runner
+
+    cfg = _config(**kw)
+    try:
+        merged = runner.merge(cfg)
+    except (ValueError, FileNotFoundError) as e:
+        raise UserError(str(e)) from None
+    if not merged:
+        raise UserError("some sequences are still pending: run `vis-annotate status` to see which")
+    click.echo(f"dataset files written to {cfg.output}")
+
+
+@main.command(epilog=EXAMPLES)
+@click.option("--gt", "gt_dir", required=True, type=click.Path(exists=True, file_okay=False), help="folder of <seq>.txt KITTI-MOTS ground truth")
+@click.option("--results", "results_dir", required=True, type=click.Path(exists=True, file_okay=False), help="folder of <seq>.txt KITTI-MOTS results (OUT/mots)")
+@click.option("--json", "as_json", is_flag=True, help="print the scores as JSON")
+def evaluate(gt_dir, results_dir, as_json) -> None:
+    """Score KITTI-MOTS tracks with TrackEval: HOTA, DetA, AssA, IDF1, IDSW, sMOTSA."""
+    from vis_annotate.evaluate import evaluate_mots, format_scores
+
+    try:
+        scores = evaluate_mots(gt_dir, results_dir)
+    except (ValueError, FileNotFoundError, ImportError) as e:
+        raise UserError(str(e)) from None
+    click.echo(json.dumps(scores, indent=2) if as_json else format_scores(scores))
+
+
+@main.command(epilog=EXAMPLES)
+@click.argument("out", type=click.Path(file_okay=False))
+@click.option("--preset", default="noisy", show_default=True, help="scene preset: clean, noisy, fast")
+@click.option("--sequences", type=int, default=3, show_default=True)
+@click.option("--frames", type=int, default=40, show_default=True)
+@click.option("--height", type=int, default=256, show_default=True)
+@click.option("--width", type=int, default=832, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+def synth(out, preset, sequences, frames, height, width, seed) -> None:
+    """Write synthetic moving-rectangle videos with ground truth: OUT/input, OUT/detections.json, OUT/gt."""
+    from vis_annotate.synth import generate
+
+    try:
+        generate(Path(out), preset=preset, sequences=sequences, frames=frames, height=height, width=width, seed=seed)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    click.echo(f"wrote {sequences} sequence(s) of {frames} frames to {out} ({preset})")
+
+
+@main.command(epilog=EXAMPLES)
+@click.option("--out", default="demo", show_default=True, type=click.Path(file_okay=False), help="working folder")
+@click.option("--preset", default="noisy", show_default=True, help="synthetic scene preset")
+@click.option("--jobs", type=int, default=1, show_default=True)
+def demo(out, preset, jobs) -> None:
+    """Synthesise videos, annotate them, and score the tracks against the ground truth."""
+    from vis_annotate import runner
+    from vis_annotate.evaluate import evaluate_mots, format_scores
+    from vis_annotate.synth import generate
+
+    root = Path(out)
+    generate(root / "synth", preset=preset)
+    cfg = _config("synthetic", root / "synth" / "input", root / "dataset", detections=str(root / "synth" / "detections.json"))
+    summary = runner.run(cfg, jobs=jobs, force=True, progress=sys.stderr.isatty())
+    if summary.failed:
+        raise UserError(f"sequences failed: {summary.failed} (see {root / 'dataset' / runner.STATE})")
+    click.echo(f"dataset written to {root / 'dataset'}")
+    click.echo(format_scores(evaluate_mots(root / "synth" / "gt", root / "dataset" / "mots")))
+
+
+@main.command()
+def presets() -> None:
+    """List the dataset presets of pipelines/."""
+    from vis_annotate.config import describe_preset, preset_names
+
+    for name in preset_names():
+        click.echo(f"{name:12s} {describe_preset(name)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,144 @@
+"""Run configuration: a dataset preset from ``pipelines/NAME.toml`` with command-line overrides.
+
+The resolved :class:`RunConfig` is frozen and recorded in ``manifest.json`` before any work starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from vis_annotate.classes import DEFAULT_CLASS_MAP
+from vis_annotate.occlusion import OCCLUSION_RULES
+
+__all__ = ["RunConfig", "describe_preset", "load_preset", "preset_names", "resolve_config"]
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that decides what ``vis-annotate run`` writes.
+
+    Fields group by stage; ``None`` for height/width keeps the frames' own size.
+    """
+
+    dataset: str
+    input: str
+    output: str
+    # source
+    reader: str = "folder"
+    height: int | None = None
+    width: int | None = None
+    # segment
+    segmenter: str = "coco-json"
+    detections: str | None = None
+    min_score: float = 0.5
+    segmenter_model: str = "v2"
+    segmenter_weights: str | None = None
+    # flow
+    flow: str = "dis"
+    dis_preset: str = "medium"
+    raft_model: str = "raft_large"
+    raft_weights: str | None = None
+    raft_weights_name: str | None = None
+    raft_iters: int = 12
+    # occlusion + track
+    occlusion: str = "instadm"
+    tau: float = 0.5
+    max_lost: int = 5
+    min_hits: int = 2
+    motion: bool = True
+    extend: bool = True
+    align_radius: int = 2
+    # write
+    val_fraction: float = 0.1
+    jpeg_quality: int = 95
+    class_map: dict[int, int] = field(default_factory=lambda: dict(DEFAULT_CLASS_MAP))
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.tau < 1.0:
+            raise ValueError(f"--tau must be in [0, 1), got {self.tau}")
+        if self.max_lost < 0:
+            raise ValueError(f"--max-lost must be >= 0, got {self.max_lost}")
+        if self.min_hits < 1:
+            raise ValueError(f"--min-hits must be >= 1, got {self.min_hits}")
+        if self.occlusion not in OCCLUSION_RULES:
+            raise ValueError(f"--occlusion must be one of {OCCLUSION_RULES}, got {self.occlusion!r}")
+        if (self.height is None) != (self.width is None):
+            raise ValueError("give both --height and --width, or neither")
+        if self.segmenter == "coco-json" and not self.detections:
+            raise ValueError(f"dataset {self.dataset!r} imports detections: pass --detections FILE (COCO JSON)")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def digest(self, *keys: str) -> str:
+        """A short hash of the given fields (all when none): equal digests mean equal outputs."""
+        d = self.to_dict()
+        chosen = {k: d[k] for k in (keys or sorted(d)) if k not in ("output", "jobs")}
+        return hashlib.sha1(json.dumps(chosen, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+    # What each stage's output depends on; a cached stage is reused when its digest matches.
+    FLOW_KEYS = ("input", "height", "width", "flow", "dis_preset", "raft_model", "raft_weights", "raft_weights_name", "raft_iters")
+
+
+def preset_names() -> list[str]:
+    """Names of the presets shipped in ``pipelines/``."""
+    return sorted(p.name.removesuffix(".toml") for p in resources.files("vis_annotate.pipelines").iterdir() if p.name.endswith(".toml"))
+
+
+def _preset_file(name: str):
+    entry = resources.files("vis_annotate.pipelines") / f"{name}.toml"
+    if not entry.is_file():
+        raise ValueError(f"unknown dataset preset {name!r}: expected one of {preset_names()}")
+    return entry
+
+
+def describe_preset(name: str) -> str:
+    """The preset's one-line ``description``."""
+    return str(tomllib.loads(_preset_file(name).read_text()).get("description", ""))
+
+
+def load_preset(name: str) -> dict[str, Any]:
+    """The preset ``pipelines/NAME.toml`` flattened to :class:`RunConfig` field names.
+
+    Raises:
+        ValueError: no such preset (lists the ones there are), or a key it does not know.
+    """
+    entry = _preset_file(name)
+    raw = tomllib.loads(entry.read_text())
+    flat: dict[str, Any] = {}
+    renames = {
+        ("source", "reader"): "reader",
+        ("segment", "method"): "segmenter",
+        ("segment", "model"): "segmenter_model",
+        ("flow", "method"): "flow",
+        ("occlusion", "rule"): "occlusion",
+    }
+    fields = {f.name for f in dataclasses.fields(RunConfig)}
+    for section, values in raw.items():
+        if not isinstance(values, dict):
+            continue
+        if section == "classes":
+            flat["class_map"] = {int(k): int(v) for k, v in values.items()}
+            continue
+        for key, value in values.items():
+            name_ = renames.get((section, key), key)
+            if name_ not in fields:
+                raise ValueError(f"preset {entry}: unknown key [{section}] {key}")
+            flat[name_] = value
+    return flat
+
+
+def resolve_config(dataset: str, input: str | Path, output: str | Path, **overrides: Any) -> RunConfig:
+    """The preset of ``dataset`` with every override that is not None applied."""
+    values = load_preset(dataset)
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    if values.get("detections"):
+        values["detections"] = str(Path(values["detections"]).resolve())
+    return RunConfig(dataset=dataset, input=str(Path(input).resolve()), output=str(Path(output).resolve()), **values)

@@ -1,0 +1,65 @@
+"""Forward-backward flow consistency: which pixels of a frame are visible in the next.
+
+With ``f`` the flow from frame 1 to frame 2 and ``b`` the flow back, ``b_w(x) = b(x + f(x))`` is
+the backward flow sampled where ``x`` lands. For a pixel seen in both frames ``f + b_w ~ 0``.
+
+Two rules:
+
+- ``instadm`` (default, what the official Insta-DM loader uses to mask the IoU):
+  non-occluded where ``|f + b_w| < max(0.05 |f|, 3 px)``. Its 3-px floor tolerates the errors of
+  a fast CPU flow such as DIS on small motions.
+- ``unflow`` (Meister et al., AAAI 2018): occluded where
+  ``|f + b_w|^2 > alpha1 (|f|^2 + |b_w|^2) + alpha2`` with alpha1 = 0.01, alpha2 = 0.5.
+  (UnFlow's released code uses the unwarped ``b`` in the magnitude term; we follow the paper.)
+
+Pixels whose ``x + f(x)`` leaves the image are occluded under both rules.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vis_annotate.flow import warp_backward
+
+__all__ = ["OCCLUSION_RULES", "non_occluded"]
+
+OCCLUSION_RULES = ("instadm", "unflow")
+
+
+def non_occluded(
+    flow: np.ndarray,
+    flow_back: np.ndarray,
+    rule: str = "instadm",
+    *,
+    alpha1: float = 0.01,
+    alpha2: float = 0.5,
+) -> np.ndarray:
+    """Mask of the first frame's pixels that are consistently visible in the second.
+
+    Args:
+        flow: ``[H, W, 2]`` flow from frame 1 to frame 2 (pixels).
+        flow_back: ``[H, W, 2]`` flow from frame 2 to frame 1.
+        rule: ``instadm`` or ``unflow``.
+        alpha1, alpha2: UnFlow's constants (``unflow`` rule only).
+
+    Returns:
+        ``[H, W]`` bool, True where the pixel is not occluded. Swap the arguments to get the mask
+        of frame 2.
+    """
+    if rule not in OCCLUSION_RULES:
+        raise ValueError(f"unknown occlusion rule {rule!r}: expected one of {OCCLUSION_RULES}")
+    if flow.shape != flow_back.shape or flow.ndim != 3 or flow.shape[2] != 2:
+        raise ValueError(f"expected two [H, W, 2] flows, got {flow.shape} and {flow_back.shape}")
+    h, w = flow.shape[:2]
+    b_w = warp_backward(flow_back, flow)
+    xs = np.arange(w, dtype=np.float32)[None, :] + flow[..., 0]
+    ys = np.arange(h, dtype=np.float32)[:, None] + flow[..., 1]
+    inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
+    diff_sq = np.sum((flow + b_w) ** 2, axis=2)
+    f_sq = np.sum(flow**2, axis=2)
+    if rule == "instadm":
+        tol = np.maximum(0.05 * np.sqrt(f_sq), 3.0)
+        consistent = diff_sq < tol**2
+    else:
+        consistent = diff_sq <= alpha1 * (f_sq + np.sum(b_w**2, axis=2)) + alpha2
+    return consistent & inside

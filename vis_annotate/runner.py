@@ -1,0 +1,386 @@
+"""The staged batch job: source -> segment -> flow -> occlusion -> track -> write, per sequence.
+
+Sequences are the unit of work. Each writes its per-frame files, then an atomic completion marker
+``OUT/.state/<seq>/done.json`` holding the digest of the configuration; a later run with the same
+configuration skips it (resume), a different configuration redoes it. Flows are cached by the
+digest of the flow settings, so changing ``--tau`` re-runs only linking and writing. A failing
+sequence writes ``failed.json`` (with the traceback) and the job goes on to the next one.
+
+``--shard K/N`` takes every N-th sequence of the sorted list starting at K (0-based, as SLURM
+array and Kubernetes indexed jobs number their tasks); ``--jobs J`` runs sequences in parallel
+processes. The dataset-wide files (``youtube_vis.json``, ``train.txt``/``val.txt``,
+``manifest.json``) are written by :func:`merge`, which a run calls itself once every sequence of
+the input is done, whichever shard finishes last.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import platform
+import time
+import traceback
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vis_annotate import __version__
+from vis_annotate.classes import MOTS_CLASS_NAMES
+from vis_annotate.config import RunConfig
+from vis_annotate.flow import FlowMethod, build_flow
+from vis_annotate.instances import Detections
+from vis_annotate.occlusion import non_occluded
+from vis_annotate.sources import Sequence, build_source
+from vis_annotate.track import MaskTracker, TrackerConfig
+from vis_annotate.writers.instadm import read_flow, write_cam, write_flow, write_image, write_segmentation
+from vis_annotate.writers.instance_map import write_instance_map
+from vis_annotate.writers.mots import write_mots
+from vis_annotate.writers.split import split_sequences, write_split
+from vis_annotate.writers.ytvis import merge_ytvis, write_json, ytvis_sequence
+
+__all__ = ["RunSummary", "parse_shard", "plan", "run", "annotate_sequence", "merge", "status"]
+
+log = logging.getLogger(__name__)
+
+STATE = ".state"
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What a run did: sequence names by outcome, and whether the dataset files were merged."""
+
+    done: list[str]
+    skipped: list[str]
+    failed: list[str]
+    merged: bool
+
+
+def parse_shard(text: str | None) -> tuple[int, int]:
+    """``"K/N"`` -> (K, N), 0 <= K < N. None reads SLURM_ARRAY_TASK_ID / SLURM_ARRAY_TASK_COUNT,
+    else (0, 1)."""
+    if text is None:
+        if "SLURM_ARRAY_TASK_ID" in os.environ and "SLURM_ARRAY_TASK_COUNT" in os.environ:
+            text = f"{os.environ['SLURM_ARRAY_TASK_ID']}/{os.environ['SLURM_ARRAY_TASK_COUNT']}"
+        else:
+            return 0, 1
+    try:
+        k, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise ValueError(f"--shard must be K/N with integers, got {text!r}") from None
+    if not (n >= 1 and 0 <= k < n):
+        raise ValueError(f"--shard K/N needs 0 <= K < N, got {text!r}")
+    return k, n
+
+
+def _state(out: Path, name: str) -> Path:
+    return out / STATE / name
+
+
+def plan(cfg: RunConfig, shard: tuple[int, int] = (0, 1), force: bool = False) -> tuple[list[str], list[str]]:
+    """The sequences of this shard: (to do, already done with this configuration)."""
+    source = build_source(cfg.reader, cfg.input, height=cfg.height, width=cfg.width)
+    names = source.names()[shard[0] :: shard[1]]
+    out = Path(cfg.output)
+    digest = cfg.digest()
+    todo, done = [], []
+    for name in names:
+        marker = _state(out, name) / "done.json"
+        if not force and marker.is_file() and json.loads(marker.read_text()).get("config") == digest:
+            done.append(name)
+        else:
+            todo.append(name)
+    return todo, done
+
+
+def run(
+    cfg: RunConfig,
+    *,
+    shard: tuple[int, int] = (0, 1),
+    jobs: int = 1,
+    force: bool = False,
+    fail_fast: bool = False,
+    progress: bool = True,
+) -> RunSummary:
+    """Annotate every sequence of this shard that is not done yet, then merge if all are done."""
+    out = Path(cfg.output)
+    (out / STATE).mkdir(parents=True, exist_ok=True)
+    write_json(out / STATE / f"run-{shard[0]}-of-{shard[1]}.json", _record(cfg, shard, jobs))
+    todo, skipped = plan(cfg, shard, force)
+    if skipped:
+        log.info("%d sequence(s) already done with this configuration: skipped", len(skipped))
+
+    done: list[str] = []
+    failed: list[str] = []
+    if jobs > 1 and len(todo) > 1:
+        from joblib import Parallel, delayed
+
+        results = Parallel(n_jobs=min(jobs, len(todo)), return_as="generator")(
+            delayed(_guarded)(cfg, name, fail_fast) for name in todo
+        )
+        for name, ok in _progress(zip(todo, results), len(todo), progress):
+            (done if ok else failed).append(name)
+    else:
+        for name in _progress(todo, len(todo), progress):
+            (done if _guarded(cfg, name, fail_fast) else failed).append(name)
+
+    merged = merge(cfg)
+    return RunSummary(done=done, skipped=skipped, failed=failed, merged=merged)
+
+
+def _progress(items, total: int, enabled: bool):
+    if not enabled:
+        return items
+    from tqdm import tqdm
+
+    return tqdm(items, total=total, desc="sequences", unit="seq")
+
+
+def _guarded(cfg: RunConfig, name: str, fail_fast: bool) -> bool:
+    """Annotate one sequence; on error record ``failed.json`` and return False (or raise)."""
+    state = _state(Path(cfg.output), name)
+    try:
+        annotate_sequence(cfg, name)
+        (state / "failed.json").unlink(missing_ok=True)
+        return True
+    except Exception as e:
+        state.mkdir(parents=True, exist_ok=True)
+        write_json(
+            state / "failed.json",
+            {"sequence": name, "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()},
+        )
+        log.error("sequence %s failed: %s: %s", name, type(e).__name__, e)
+        if fail_fast:
+            raise
+        return False
+
+
+_CACHE: dict[tuple[str, str], object] = {}
+
+
+def _per_process(kind: str, cfg: RunConfig, build: Callable[[RunConfig], object]):
+    """One model per process and configuration, shared by the sequences the process annotates."""
+    key = (kind, cfg.digest())
+    if key not in _CACHE:
+        _CACHE[key] = build(cfg)
+    return _CACHE[key]
+
+
+def _segmenter(cfg: RunConfig) -> Callable[[Sequence, int, np.ndarray], Detections]:
+    return _per_process("segment", cfg, _build_segmenter)
+
+
+def _build_segmenter(cfg: RunConfig) -> Callable[[Sequence, int, np.ndarray], Detections]:
+    if cfg.segmenter == "coco-json":
+        from vis_annotate.segment import CocoJsonDetections
+
+        imported = CocoJsonDetections(cfg.detections, min_score=cfg.min_score, classes=cfg.class_map.keys())
+        return lambda seq, t, rgb: imported(seq.name, seq.frames[t].name, rgb.shape[0], rgb.shape[1])
+    if cfg.segmenter == "maskrcnn":
+        from vis_annotate.segment import MaskRCNNSegmenter
+
+        net = MaskRCNNSegmenter(
+            cfg.segmenter_weights, model=cfg.segmenter_model, min_score=cfg.min_score, classes=cfg.class_map.keys()
+        )
+        return lambda seq, t, rgb: net(rgb)
+    raise ValueError(f"unknown segmenter {cfg.segmenter!r}: expected 'coco-json' or 'maskrcnn'")
+
+
+def _flow(cfg: RunConfig) -> FlowMethod:
+    return _per_process("flow", cfg, _build_flow)
+
+
+def _build_flow(cfg: RunConfig) -> FlowMethod:
+    if cfg.flow == "dis":
+        return build_flow("dis", preset=cfg.dis_preset)
+    return build_flow(
+        cfg.flow, weights=cfg.raft_weights, model=cfg.raft_model, weights_name=cfg.raft_weights_name, iters=cfg.raft_iters
+    )
+
+
+def annotate_sequence(cfg: RunConfig, name: str) -> dict:
+    """Run every stage on one sequence and write its files; returns its stats (also in done.json)."""
+    out = Path(cfg.output)
+    state = _state(out, name)
+    state.mkdir(parents=True, exist_ok=True)
+    (state / "done.json").unlink(missing_ok=True)
+    source = build_source(cfg.reader, cfg.input, height=cfg.height, width=cfg.width)
+    seq = source.sequence(name)
+    stems = seq.stems
+    n = len(seq)
+    K, guessed = seq.intrinsics()
+    if guessed:
+        log.warning("%s has no cam.txt: intrinsics guessed (focal length = image width)", name)
+
+    flow_digest = cfg.digest(*RunConfig.FLOW_KEYS)
+    flow_marker = state / "flow.json"
+    flow_cached = flow_marker.is_file() and json.loads(flow_marker.read_text()).get("flow") == flow_digest
+    detect = _segmenter(cfg)
+    flow_method = None if flow_cached else _flow(cfg)
+    tracker = MaskTracker(
+        TrackerConfig(
+            tau=cfg.tau,
+            max_lost=cfg.max_lost,
+            min_hits=cfg.min_hits,
+            motion=cfg.motion,
+            extend=cfg.extend,
+            align_radius=cfg.align_radius,
+        ),
+        cfg.class_map,
+    )
+    seconds: Counter[str] = Counter()
+    occluded = []
+    n_detections: Counter[str] = Counter()
+
+    def timed(stage: str, fn, *args):
+        t0 = time.perf_counter()
+        result = fn(*args)
+        seconds[stage] += time.perf_counter() - t0
+        return result
+
+    image_dir, flow_f, flow_b = out / "image" / name, out / "flow_f" / name, out / "flow_b" / name
+    write_cam(image_dir / "cam.txt", K)
+    prev = None
+    for t in range(n):
+        rgb = timed("read", seq.read, t)
+        if prev is not None and rgb.shape != prev.shape:
+            raise ValueError(f"{seq.frames[t]}: frame size {rgb.shape[:2]} differs from the sequence's {prev.shape[:2]}")
+        timed("write", write_image, image_dir / f"{stems[t]}.jpg", rgb, cfg.jpeg_quality)
+        dets = timed("segment", detect, seq, t, rgb)
+        for c in dets.category_ids:
+            n_detections[str(int(c))] += 1
+        if prev is None:
+            timed("track", tracker.update, dets)
+        else:
+            f_path, b_path = flow_f / f"{stems[t - 1]}.flo", flow_b / f"{stems[t - 1]}.flo"
+            if flow_cached:
+                f, b = timed("flow", lambda: (read_flow(f_path), read_flow(b_path)))
+            else:
+                f, b = timed("flow", flow_method.pair, prev, rgb)
+                timed("write", write_flow, f_path, f)
+                timed("write", write_flow, b_path, b)
+            valid = timed("occlusion", non_occluded, b, f, cfg.occlusion)
+            occluded.append(1.0 - float(valid.mean()))
+            timed("track", tracker.update, dets, f, b, valid)
+        prev = rgb
+    if not flow_cached:
+        write_json(flow_marker, {"flow": flow_digest, "pairs": n - 1})
+
+    tracked = timed("track", tracker.finish)
+    seg_dir, inst_dir = out / "segmentation" / name, out / "instances" / name
+    for stem, frame in zip(stems, tracked):
+        timed("write", write_segmentation, seg_dir / f"{stem}.npy", frame)
+        timed("write", write_instance_map, inst_dir / f"{stem}.png", frame, cfg.class_map)
+    timed("write", write_mots, out / "mots" / f"{name}.txt", tracked, cfg.class_map)
+    h, w = prev.shape[:2]
+    part = timed("write", ytvis_sequence, name, stems, h, w, tracked)
+    write_json(state / "ytvis.json", part)
+
+    tracks_per_class: Counter[str] = Counter()
+    seen: set[int] = set()
+    lengths: Counter[int] = Counter()
+    for frame in tracked:
+        for tid, cat in zip(frame.track_ids, frame.category_ids):
+            lengths[int(tid)] += 1
+            if int(tid) not in seen:
+                seen.add(int(tid))
+                tracks_per_class[MOTS_CLASS_NAMES.get(cfg.class_map[int(cat)], str(cat))] += 1
+    stats = {
+        "config": cfg.digest(),
+        "frames": n,
+        "height": h,
+        "width": w,
+        "intrinsics_guessed": guessed,
+        "detections_per_coco_category": dict(sorted(n_detections.items())),
+        "tracks": len(seen),
+        "tracks_per_class": dict(sorted(tracks_per_class.items())),
+        "mean_track_length": float(np.mean(list(lengths.values()))) if lengths else 0.0,
+        "occluded_fraction": float(np.mean(occluded)) if occluded else 0.0,
+        "flow_cached": flow_cached,
+        "seconds": {k: round(v, 3) for k, v in sorted(seconds.items())},
+    }
+    write_json(state / "done.json", stats)  # last: marks the sequence complete
+    return stats
+
+
+def status(cfg: RunConfig) -> dict[str, list[str]]:
+    """Sequences of the whole input by state: done, failed, pending (across all shards)."""
+    source = build_source(cfg.reader, cfg.input, height=cfg.height, width=cfg.width)
+    out, digest = Path(cfg.output), cfg.digest()
+    result: dict[str, list[str]] = {"done": [], "failed": [], "pending": []}
+    for name in source.names():
+        state = _state(out, name)
+        marker = state / "done.json"
+        if marker.is_file() and json.loads(marker.read_text()).get("config") == digest:
+            result["done"].append(name)
+        elif (state / "failed.json").is_file():
+            result["failed"].append(name)
+        else:
+            result["pending"].append(name)
+    return result
+
+
+def merge(cfg: RunConfig) -> bool:
+    """Write the dataset-wide files once no sequence is pending; returns whether it did.
+
+    Failed sequences are left out of train.txt / val.txt and youtube_vis.json and listed in
+    ``manifest.json``.
+    """
+    states = status(cfg)
+    if states["pending"]:
+        log.info("%d sequence(s) still pending: dataset files not merged yet", len(states["pending"]))
+        return False
+    out = Path(cfg.output)
+    done = states["done"]
+    parts = [json.loads((_state(out, n) / "ytvis.json").read_text()) for n in done]
+    write_json(out / "youtube_vis.json", merge_ytvis(parts))
+    train, val = split_sequences(done, cfg.val_fraction)
+    write_split(out, train, val)
+    sequences = {n: json.loads((_state(out, n) / "done.json").read_text()) for n in done}
+    failed = {n: json.loads((_state(out, n) / "failed.json").read_text())["error"] for n in states["failed"]}
+    manifest = _record(cfg, None, None) | {
+        "sequences": sequences,
+        "failed": failed,
+        "split": {"train": train, "val": val, "rule": "stable hash of the drive name, see vis_annotate.writers.split"},
+        "totals": {
+            "sequences": len(done),
+            "frames": sum(s["frames"] for s in sequences.values()),
+            "tracks": sum(s["tracks"] for s in sequences.values()),
+        },
+    }
+    write_json(out / "manifest.json", manifest)
+    return True
+
+
+def _record(cfg: RunConfig, shard: tuple[int, int] | None, jobs: int | None) -> dict:
+    """Configuration, versions and environment of a run, recorded before it starts."""
+    import cv2
+    import pycocotools
+
+    versions = {
+        "vis_annotate": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "opencv": cv2.__version__,
+        "pycocotools": getattr(pycocotools, "__version__", "unknown"),
+    }
+    if cfg.segmenter == "maskrcnn" or cfg.flow == "raft":
+        import torch
+        import torchvision
+
+        versions |= {"torch": torch.__version__, "torchvision": torchvision.__version__}
+    record: dict = {
+        "config": cfg.to_dict(),
+        "config_digest": cfg.digest(),
+        "versions": versions,
+        "host": platform.node(),
+        "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    if shard is not None:
+        record["shard"] = f"{shard[0]}/{shard[1]}"
+    if jobs is not None:
+        record["jobs"] = jobs
+    return record

@@ -1,0 +1,171 @@
+"""The Insta-DM files of a sequence: frames, intrinsics, instance masks and optical flow.
+
+Layout (``DESIGN.md``, the on-disk contract)::
+
+    image/<seq>/<frame>.jpg         write_image
+    image/<seq>/cam.txt             write_cam
+    segmentation/<seq>/<frame>.npy  write_segmentation
+    flow_f/<seq>/<frame>.flo        write_flow (frame -> next frame)
+    flow_b/<seq>/<frame>.flo        write_flow (next frame -> frame)
+
+The official loader (``SeokjuLee/Insta-DM``, ``datasets/sequence_folders.py``) reads these files
+by sorted name only, loads ``cam.txt`` with ``np.genfromtxt(...).reshape(3, 3)``, and sorts the
+``.npy`` channels by area keeping channel 0 first, which is right only when channel 0 is the
+empty (smallest) channel: hence the empty channel 0 here.
+
+Every writer creates the parent folders and writes atomically (a temporary file in the same
+folder, then ``os.replace``), so a killed job never leaves a truncated file under the final name.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vis_annotate.instances import TrackedInstances
+
+__all__ = [
+    "atomic_path",
+    "write_bytes",
+    "write_image",
+    "write_cam",
+    "segmentation_stack",
+    "write_segmentation",
+    "write_flow",
+    "read_flow",
+]
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path next to ``path``; on success move it onto ``path``.
+
+    The temporary name is hidden and ends in ``.tmp``, so a file left by a killed job never
+    matches the loader's ``*.jpg`` / ``*.npy`` / ``*.flo`` globs; it is unique per process and
+    call, so parallel jobs never share one. On an exception the temporary file is removed and
+    ``path`` is left as it was.
+
+    Args:
+        path: the final file; its parent folders are created.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (parent folders created)."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def write_image(path: str | Path, rgb: np.ndarray, quality: int = 95) -> None:
+    """Write an RGB frame as JPEG.
+
+    Args:
+        path: the ``.jpg`` file.
+        rgb: ``[H, W, 3]`` uint8, RGB channel order.
+        quality: JPEG quality, 0..100.
+    """
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"{path}: expected an [H, W, 3] uint8 RGB image, got {rgb.dtype} {rgb.shape}")
+    if not 0 <= quality <= 100:
+        raise ValueError(f"JPEG quality must be in 0..100, got {quality}")
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ValueError(f"{path}: OpenCV could not encode the image as JPEG")
+    write_bytes(path, buf.tobytes())
+
+
+def write_cam(path: str | Path, K: np.ndarray) -> None:
+    """Write the intrinsics as ``cam.txt``: three rows of three numbers.
+
+    Numbers are written in the shortest form that reads back to the same float64, so
+    ``np.genfromtxt(path).reshape(3, 3)`` returns ``K`` exactly.
+
+    Args:
+        path: the ``cam.txt`` file.
+        K: ``[3, 3]`` intrinsics of the stored frames.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.isfinite(K).all():
+        raise ValueError(f"{path}: expected a finite [3, 3] intrinsics matrix, got shape {K.shape}")
+    text = "".join(" ".join(repr(float(v)) for v in row) + "\n" for row in K)
+    write_bytes(path, text.encode("ascii"))
+
+
+def segmentation_stack(instances: TrackedInstances) -> np.ndarray:
+    """The Insta-DM instance stack of one frame.
+
+    Channel 0 is all zeros; channels 1..N are the non-empty instance masks ordered by area in
+    this frame, largest first (equal areas: smaller track id first). Empty masks are left out:
+    an empty instance channel would tie with channel 0 in the loader's area sort.
+
+    Args:
+        instances: the tracked instances of the frame, masks ``[M, H, W]``.
+
+    Returns:
+        ``[1 + N, H, W]`` uint8 with values in {0, 1}, ``N <= M``.
+    """
+    masks = instances.masks.astype(bool, copy=False)
+    areas = masks.sum(axis=(1, 2))
+    # lexsort: last key is primary -> area descending, then track id ascending.
+    order = np.lexsort((instances.track_ids, -areas))
+    order = order[areas[order] > 0]
+    _, h, w = masks.shape
+    stack = np.zeros((1 + len(order), h, w), dtype=np.uint8)
+    stack[1:] = masks[order]
+    return stack
+
+
+def write_segmentation(path: str | Path, instances: TrackedInstances) -> None:
+    """Write one frame's instance stack (see :func:`segmentation_stack`) as ``.npy``.
+
+    Args:
+        path: the ``.npy`` file.
+        instances: the tracked instances of the frame, masks ``[M, H, W]``.
+    """
+    stack = segmentation_stack(instances)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.save(f, stack)
+
+
+def write_flow(path: str | Path, flow: np.ndarray) -> None:
+    """Write optical flow as a Middlebury ``.flo`` file (``cv2.writeOpticalFlow``).
+
+    Args:
+        path: the ``.flo`` file.
+        flow: ``[H, W, 2]`` float32 displacements in pixels, channel 0 horizontal (u), 1 vertical (v).
+    """
+    if flow.ndim != 3 or flow.shape[2] != 2:
+        raise ValueError(f"{path}: expected an [H, W, 2] flow field, got shape {flow.shape}")
+    flow = np.ascontiguousarray(flow, dtype=np.float32)
+    with atomic_path(path) as tmp:
+        if not cv2.writeOpticalFlow(str(tmp), flow):
+            raise OSError(f"{path}: OpenCV could not write the flow file")
+
+
+def read_flow(path: str | Path) -> np.ndarray:
+    """Read a Middlebury ``.flo`` file (``cv2.readOpticalFlow``).
+
+    Returns:
+        ``[H, W, 2]`` float32 flow.
+
+    Raises:
+        ValueError: the file is missing or is not a valid ``.flo`` file.
+    """
+    flow = cv2.readOpticalFlow(str(path))
+    if flow is None or flow.size == 0:
+        raise ValueError(f"{path}: cannot read optical flow (missing file or not a Middlebury .flo file)")
+    return flow

@@ -1,0 +1,80 @@
+"""Per-frame instance id maps: ``instances/<seq>/<frame>.png``.
+
+A single-channel 16-bit PNG whose pixel is ``class_id * 1000 + track_id`` (the KITTI-MOTS object
+id, class ids from :mod:`vis_annotate.classes`), 0 for background: the same encoding as the
+KITTI-MOTS png format and :mod:`vis_annotate.writers.mots`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vis_annotate.classes import DEFAULT_CLASS_MAP, mots_class_id
+from vis_annotate.instances import TrackedInstances
+from vis_annotate.writers.instadm import write_bytes
+from vis_annotate.writers.mots import object_id
+
+__all__ = ["instance_map", "write_instance_map", "read_instance_map"]
+
+
+def instance_map(instances: TrackedInstances, class_map: Mapping[int, int] = DEFAULT_CLASS_MAP) -> np.ndarray:
+    """The id map of one frame.
+
+    Args:
+        instances: tracked instances, masks ``[M, H, W]``, pairwise disjoint.
+        class_map: COCO category id -> KITTI-MOTS class id.
+
+    Returns:
+        ``[H, W]`` uint16, ``class_id * 1000 + track_id`` inside each mask, 0 elsewhere.
+
+    Raises:
+        ValueError: two masks overlap (a pixel can hold one id only).
+    """
+    masks = instances.masks.astype(bool, copy=False)
+    if (masks.sum(axis=0) > 1).any():
+        raise ValueError("instance masks overlap; resolve overlaps before writing an id map")
+    ids = np.zeros(masks.shape[1:], dtype=np.uint16)
+    for mask, tid, cat in zip(masks, instances.track_ids, instances.category_ids):
+        ids[mask] = object_id(mots_class_id(int(cat), class_map), int(tid))
+    return ids
+
+
+def write_instance_map(
+    path: str | Path, instances: TrackedInstances, class_map: Mapping[int, int] = DEFAULT_CLASS_MAP
+) -> None:
+    """Write one frame's id map (see :func:`instance_map`) as a 16-bit PNG, atomically.
+
+    Args:
+        path: the ``.png`` file.
+        instances: tracked instances, masks ``[M, H, W]``, pairwise disjoint.
+        class_map: COCO category id -> KITTI-MOTS class id.
+    """
+    try:
+        ids = instance_map(instances, class_map)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
+    ok, buf = cv2.imencode(".png", ids)
+    if not ok:
+        raise ValueError(f"{path}: OpenCV could not encode the id map as PNG")
+    write_bytes(path, buf.tobytes())
+
+
+def read_instance_map(path: str | Path) -> np.ndarray:
+    """Read an id map written by :func:`write_instance_map`.
+
+    Returns:
+        ``[H, W]`` uint16.
+
+    Raises:
+        ValueError: the file is missing, unreadable, or not a single-channel 16-bit PNG.
+    """
+    ids = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if ids is None:
+        raise ValueError(f"{path}: cannot read the instance id map (missing or not an image)")
+    if ids.ndim != 2 or ids.dtype != np.uint16:
+        raise ValueError(f"{path}: expected a single-channel 16-bit PNG, got {ids.dtype} {ids.shape}")
+    return ids

@@ -1,0 +1,101 @@
+"""KITTI-MOTS txt: one line per object per frame.
+
+``<frame> <obj_id> <class_id> <height> <width> <rle>`` with ``frame`` the 0-based index in the
+sorted frame list, ``obj_id = class_id * 1000 + track_id`` and ``rle`` the COCO compressed RLE
+counts of the object's mask. Masks of one frame must not overlap (TrackEval rejects them).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+import numpy as np
+
+from vis_annotate import rle
+from vis_annotate.classes import DEFAULT_CLASS_MAP, mots_class_id
+from vis_annotate.instances import TrackedInstances
+
+__all__ = ["MotsObject", "object_id", "mots_lines", "write_mots", "read_mots"]
+
+
+def object_id(class_id: int, track_id: int) -> int:
+    """KITTI-MOTS object id ``class_id * 1000 + track_id``."""
+    if not 1 <= track_id <= 999:
+        raise ValueError(f"track id {track_id} does not fit the KITTI-MOTS encoding (1..999)")
+    return class_id * 1000 + track_id
+
+
+def mots_lines(
+    frame_index: int, instances: TrackedInstances, class_map: Mapping[int, int] = DEFAULT_CLASS_MAP
+) -> list[str]:
+    """The KITTI-MOTS lines of one frame (no trailing newlines)."""
+    _, h, w = instances.masks.shape
+    lines = []
+    for mask, tid, cat in zip(instances.masks, instances.track_ids, instances.category_ids):
+        if not mask.any():
+            continue
+        cls = mots_class_id(int(cat), class_map)
+        counts = rle.encode(mask)["counts"]
+        lines.append(f"{frame_index} {object_id(cls, int(tid))} {cls} {h} {w} {counts}")
+    return lines
+
+
+def write_mots(
+    path: str | Path,
+    frames: Iterable[TrackedInstances],
+    class_map: Mapping[int, int] = DEFAULT_CLASS_MAP,
+) -> None:
+    """Write one sequence's KITTI-MOTS txt (an empty file when there are no objects)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as f:
+        for t, instances in enumerate(frames):
+            for line in mots_lines(t, instances, class_map):
+                f.write(line + "\n")
+    tmp.replace(path)
+
+
+class MotsObject:
+    """One line of a KITTI-MOTS file, decoded lazily."""
+
+    __slots__ = ("frame", "object_id", "class_id", "height", "width", "counts")
+
+    def __init__(self, frame: int, object_id: int, class_id: int, height: int, width: int, counts: str):
+        self.frame = frame
+        self.object_id = object_id
+        self.class_id = class_id
+        self.height = height
+        self.width = width
+        self.counts = counts
+
+    @property
+    def track_id(self) -> int:
+        return self.object_id % 1000
+
+    def mask(self) -> np.ndarray:
+        """``[H, W]`` bool mask."""
+        return rle.decode({"size": [self.height, self.width], "counts": self.counts})
+
+
+def read_mots(path: str | Path) -> list[MotsObject]:
+    """Parse a KITTI-MOTS txt file.
+
+    Raises:
+        ValueError: a line does not have the six fields of the format (names file and line).
+    """
+    objects = []
+    with open(path) as f:
+        for lineno, line in enumerate(f, 1):
+            fields = line.split()
+            if not fields:
+                continue
+            if len(fields) != 6:
+                raise ValueError(f"{path}:{lineno}: expected 6 space-separated fields, got {len(fields)}")
+            try:
+                t, oid, cls, h, w = (int(x) for x in fields[:5])
+            except ValueError:
+                raise ValueError(f"{path}:{lineno}: the first five fields must be integers") from None
+            objects.append(MotsObject(t, oid, cls, h, w, fields[5]))
+    return objects
