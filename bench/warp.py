@@ -189,6 +189,7 @@ def main() -> None:
     parser.add_argument("--height", type=int, default=256)
     parser.add_argument("--width", type=int, default=832)
     parser.add_argument("--iters", type=int, default=5, help="timed iterations (after 2 warm-up)")
+    parser.add_argument("--rounds", type=int, default=2, help="subprocess rounds per configuration; best kept")
     parser.add_argument("--only", choices=CONFIGS, help="run one configuration")
     parser.add_argument("--json", type=Path, help="also write the results here")
     parser.add_argument("--worker", nargs=2, metavar=("CONFIG", "IMPL"), help=argparse.SUPPRESS)
@@ -199,17 +200,23 @@ def main() -> None:
         print(json.dumps(run_one(*args.worker, args.device, **shape, iters=args.iters)))
         return
 
+    # Rounds alternate the implementations, so that load from other processes hits both alike;
+    # each (configuration, implementation) keeps its fastest round.
     results = {}
-    for config in [args.only] if args.only else CONFIGS:
-        for impl in ("ours",) if config == "inverse" else IMPLS:
-            cmd = [sys.executable, __file__, "--worker", config, impl, "--device", args.device, "--iters", str(args.iters)]
-            cmd += [f"--{k}={v}" for k, v in shape.items()]
-            out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
-            results[config, impl] = json.loads(out.strip().splitlines()[-1])
-            print(f"# {config:10s} {impl:9s} done", file=sys.stderr)
+    for _ in range(args.rounds):
+        for config in [args.only] if args.only else CONFIGS:
+            for impl in ("ours",) if config == "inverse" else IMPLS:
+                cmd = [sys.executable, __file__, "--worker", config, impl, "--device", args.device, "--iters", str(args.iters)]
+                cmd += [f"--{k}={v}" for k, v in shape.items()]
+                out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+                r = json.loads(out.strip().splitlines()[-1])
+                if (config, impl) not in results or r["total_ms"] < results[config, impl]["total_ms"]:
+                    results[config, impl] = r
+                print(f"# {config:10s} {impl:9s} {r['total_ms']:7.0f} ms", file=sys.stderr)
 
     print(f"Machine: {_machine(args.device)}; torch {torch.__version__}; device {args.device}; "
-          f"batch {args.batch}, {args.width}x{args.height}; median of {args.iters} iterations (after 2 warm-up)\n")
+          f"batch {args.batch}, {args.width}x{args.height}; median of {args.iters} iterations (after 2 warm-up), "
+          f"best of {args.rounds} rounds\n")
     print("| warp | official fwd / fwd+bwd (ms) | ours fwd / fwd+bwd (ms) | speed-up fwd+bwd | peak MiB official / ours |")
     print("|---|---|---|---|---|")
     for config in [args.only] if args.only else CONFIGS:

@@ -4,7 +4,9 @@ Conventions (binding, see ``DESIGN.md``):
 
 * Pixel ``(u, v)`` is the *centre* of the pixel in column ``u``, row ``v``; the image covers
   ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``. ``grid_sample`` is always called with
-  ``align_corners=False`` and ``x_norm = (2u + 1) / W - 1``.
+  ``align_corners=False`` and ``x_norm = (2u + 1) / W - 1``. A sample is valid between the
+  border pixels' centres (``0 <= u <= W - 1``), where bilinear sampling interpolates; a splatted
+  point goes to the pixel whose area contains it (rounding, never truncation).
 * Resizing by ``s`` maps intrinsics as ``fx' = s fx``, ``cx' = s (cx + 0.5) - 0.5`` (same for y).
 * A pose ``T_b_a`` maps 3D points in camera-a coordinates to camera-b coordinates:
   ``X_b = R X_a + t``. Pose 6-vectors are ``(tx, ty, tz, rx, ry, rz)``, Euler radians,
@@ -134,7 +136,7 @@ def euler_to_rotation(angles: Tensor) -> Tensor:
     return torch.stack([torch.stack(row, -1) for row in rows], -2)
 
 
-def rotation_to_euler(R: Tensor, eps: float = 1e-6) -> Tensor:
+def rotation_to_euler(R: Tensor, *, eps: float = 1e-6) -> Tensor:
     """Euler angles of rotation matrices, the exact inverse of :func:`euler_to_rotation`.
 
     ``ry`` is returned in ``[-pi/2, pi/2]``; at gimbal lock (``|ry| = pi/2``) ``rz`` is set to 0.
@@ -315,7 +317,9 @@ def transform_points(T_dst_src: Tensor, points: Tensor) -> Tensor:
 # ----------------------------------------------------------------------------------------------
 
 
-def pixel_grid(height: int, width: int, *, dtype: torch.dtype | None = None, device=None) -> Tensor:
+def pixel_grid(
+    height: int, width: int, *, dtype: torch.dtype | None = None, device: torch.device | str | None = None
+) -> Tensor:
     """Homogeneous pixel-centre coordinates.
 
     Args:
@@ -349,7 +353,7 @@ def backproject(depth: Tensor, K: Tensor) -> Tensor:
     return rays.view(B, 3, H, W) * depth
 
 
-def project(points: Tensor, K: Tensor, eps: float = 1e-3) -> Tensor:
+def project(points: Tensor, K: Tensor, *, eps: float = 1e-3) -> Tensor:
     """Project 3D points to pixel coordinates; ``Z`` is clamped to ``eps`` (mask ``Z <= eps`` yourself).
 
     Args:
@@ -389,7 +393,16 @@ def _project_depth(depth: Tensor, M: Tensor, k: Tensor, eps: float) -> tuple[Ten
     return p[..., :2] / z.clamp(min=eps), z
 
 
-def reproject(depth: Tensor, T_dst_src: Tensor, K_src: Tensor, K_dst: Tensor, eps: float = 1e-3) -> tuple[Tensor, Tensor]:
+def _rays(M: Tensor, height: int, width: int) -> Tensor:
+    """``M [u, v, 1]^T`` for every pixel centre: ``M [B, R, 3]`` -> ``[B, R, H, W]`` (no matmul)."""
+    u = torch.arange(width, dtype=M.dtype, device=M.device)
+    v = torch.arange(height, dtype=M.dtype, device=M.device)[:, None]
+    return (M[:, :, 0, None, None] * u + M[:, :, 1, None, None] * v).add_(M[:, :, 2, None, None])
+
+
+def reproject(
+    depth: Tensor, T_dst_src: Tensor, K_src: Tensor, K_dst: Tensor, *, eps: float = 1e-3
+) -> tuple[Tensor, Tensor]:
     """Where every pixel of a depth map lands in another camera (back-project, move, project).
 
     Fused as ``p_dst ~ D (K_dst R K_src^-1) p + K_dst t``: one 3x3 per image, no per-pixel matmul.
@@ -474,7 +487,7 @@ def pixel_to_grid(uv: Tensor, height: int, width: int) -> Tensor:
 
 
 def inverse_warp_with_depth(
-    image: Tensor, depth: Tensor, T_src_tgt: Tensor, K: Tensor, eps: float = 1e-3
+    image: Tensor, depth: Tensor, T_src_tgt: Tensor, K: Tensor, *, eps: float = 1e-3
 ) -> tuple[Tensor, Tensor, Tensor]:
     """:func:`inverse_warp`, also returning the target points' depth in the source camera.
 
@@ -512,7 +525,9 @@ def inverse_warp_with_depth(
     return warped * valid, valid, z
 
 
-def inverse_warp(image: Tensor, depth: Tensor, T_src_tgt: Tensor, K: Tensor, eps: float = 1e-3) -> tuple[Tensor, Tensor]:
+def inverse_warp(
+    image: Tensor, depth: Tensor, T_src_tgt: Tensor, K: Tensor, *, eps: float = 1e-3
+) -> tuple[Tensor, Tensor]:
     """Render the source view at the target pixels: ``p_src ~ K T_src_tgt D_tgt(p) K^-1 p``.
 
     Args:
@@ -528,7 +543,7 @@ def inverse_warp(image: Tensor, depth: Tensor, T_src_tgt: Tensor, K: Tensor, eps
         where the target depth is positive and its projection lands in front of the source
         camera and inside its image (``0 <= u <= W - 1``, ``0 <= v <= H - 1``).
     """
-    warped, valid, _ = inverse_warp_with_depth(image, depth, T_src_tgt, K, eps)
+    warped, valid, _ = inverse_warp_with_depth(image, depth, T_src_tgt, K, eps=eps)
     return warped, valid
 
 
@@ -548,38 +563,47 @@ def transform_depth(depth: Tensor, T_dst_src: Tensor, K: Tensor) -> Tensor:
     return reproject(depth, T_dst_src, K, K)[1]
 
 
-def _zbuffer(x: Tensor, y: Tensor, inv_z: Tensor, keep: Tensor, height: int, width: int) -> Tensor:
-    """The nearest point of each pixel (no gradient).
+_EMPTY = torch.iinfo(torch.int64).max  # z-buffer slot that no point reached
+
+
+def _zbuffer(x: Tensor, y: Tensor, z: Tensor, keep: Tensor, ids: Tensor, height: int, width: int) -> Tensor:
+    """The nearest point of each pixel (no gradient; ``x`` and ``y`` are overwritten).
 
     Args:
-        x: ``[B, N]`` target column of each point (integer-valued floats).
+        x: ``[B, N]`` target column of each point (integer-valued floats, any range).
         y: ``[B, N]`` target row.
-        inv_z: ``[B, N]`` inverse depth, positive where ``keep``.
-        keep: ``[B, N]`` bool, the points that may splat (in front, inside the image).
+        z: ``[B, N]`` depth in the target camera (positive where ``keep``).
+        keep: ``[B, N]`` bool, the points that may splat (in front, with depth).
+        ids: ``[N]`` or ``[B, N]`` int64 point ids in ``[0, 2^32)``.
         height: ``H``. width: ``W``.
 
     Returns:
-        ``[B, H * W]`` int64 index in ``[0, N)`` of the point with the largest inverse depth,
-        ``-1`` in holes. Exact ties (as float32) go to the larger point index.
+        ``[B, H, W]`` int64 id of the point with the smallest ``z`` (largest inverse depth),
+        ``-1`` in holes. Exact ties (as float32) go to the smaller id.
     """
-    B, N = x.shape
-    n = height * width
-    index = torch.where(keep, y * width + x, n).long()  # dropped points go to slot n
-    # One int64 key per point: float32 bits of 1/z (ordered like the values, since they are
-    # positive), then the point index. The max key names the winner and its depth at once.
-    key = inv_z.float().view(torch.int32).long()
-    key.bitwise_left_shift_(32).bitwise_or_(torch.arange(N, device=x.device))
-    best = key.new_zeros(B, n + 1).scatter_reduce_(1, index, key, "amax")[:, :n]
-    return torch.where(best > 0, best & 0xFFFFFFFF, -1)
+    B = x.shape[0]
+    if (height + 2) * (width + 2) >= 2**24 and x.dtype != torch.float64:  # float32 integers are exact below 2^24
+        x, y = x.double(), y.double()
+    # Index into a buffer with a one-pixel ring: clamping sends every point outside the image to
+    # the ring, dropped points go to its corner (slot 0), and no bounds test is needed.
+    x.add_(1).clamp_(0, width + 1)
+    y.add_(1).clamp_(0, height + 1)
+    index = torch.add(x, y, alpha=width + 2).masked_fill_(~keep, 0).long()
+    # One int64 key per point: float32 bits of z (ordered like the values, since they are
+    # positive), then the point id. The smallest key names the winner and its depth at once.
+    key = z.float().view(torch.int32).long().bitwise_left_shift_(32).bitwise_or_(ids)
+    best = key.new_full((B, (height + 2) * (width + 2)), _EMPTY).scatter_reduce_(1, index, key, "amin")
+    best = best.view(B, height + 2, width + 2)[:, 1:-1, 1:-1]
+    return torch.where(best == _EMPTY, -1, best & 0xFFFFFFFF)
 
 
-def splat_depth(uv: Tensor, z: Tensor, height: int, width: int, eps: float = 1e-3) -> tuple[Tensor, Tensor]:
+def splat_depth(uv: Tensor, z: Tensor, height: int, width: int, *, eps: float = 1e-3) -> tuple[Tensor, Tensor]:
     """Z-buffer points into a depth map: the nearest point wins each pixel.
 
     Each point goes to the pixel nearest to it (rounding, pixel-centre convention); points with
-    ``z <= eps`` or outside the image are dropped; per pixel the largest inverse depth wins
-    (one batched ``scatter_reduce(amax)``, no per-image loop). The output is the winner's ``z``
-    gathered from the input, so it keeps its gradient.
+    ``z <= eps`` or outside the image are dropped; per pixel the smallest depth (largest inverse
+    depth) wins, in one batched ``scatter_reduce`` with no per-image loop. The output is the
+    winner's ``z`` gathered from the input, so it keeps its gradient.
 
     Args:
         uv: ``[B, 2, *]`` pixel coordinates of the points in the output image.
@@ -599,36 +623,38 @@ def splat_depth(uv: Tensor, z: Tensor, height: int, width: int, eps: float = 1e-
     z = z.reshape(B, -1)
     with torch.no_grad():
         x, y = torch.floor(uv.reshape(B, 2, -1) + 0.5).unbind(1)  # nearest pixel (round half up)
-        keep = (z > eps) & (x >= 0) & (x < width) & (y >= 0) & (y < height)
-        winner = _zbuffer(x, y, 1 / z, keep, height, width)
+        keep = (z > eps) & uv.reshape(B, 2, -1).isfinite().all(1)
+        winner = _zbuffer(x, y, z, keep, torch.arange(z.shape[1], device=z.device), height, width).view(B, -1)
     hit = winner >= 0
     depth = torch.where(hit, z.gather(1, winner.clamp(min=0)), 0)
     return depth.view(B, 1, height, width), hit.view(B, 1, height, width).to(z.dtype)
 
 
 def forward_warp(
-    image: Tensor, depth: Tensor, T_tgt_src: Tensor, K: Tensor, upscale: int = 2, eps: float = 1e-3
+    image: Tensor, depth: Tensor, T_tgt_src: Tensor, K: Tensor, upscale: int = 2, *, eps: float = 1e-3
 ) -> tuple[Tensor, Tensor, Tensor]:
-    """Render the source view in the target camera from the *source* depth (paper, Eq. 3).
+    """Render the source view in the target camera from the *source* depth (the paper's forward
+    projection, ``p_tgt ~ K T_tgt_src D_up(p) K_up^-1 p``).
 
     The source depth is upsampled ``upscale`` times (nearest), its pixels back-projected with the
-    matching intrinsics (:func:`scale_intrinsics`: each sub-pixel centre is then exactly where it
-    lies in the source pixel), moved by ``T_tgt_src``, projected with ``K`` and z-buffered into a
-    target depth map (as :func:`splat_depth`). The source image is then sampled bilinearly at the
-    splatted points (:func:`inverse_warp` with the splatted depth and ``T_tgt_src^-1``), as the
-    official code does: holes stay invalid, the nearest surface wins, and gradients reach
-    ``image``, ``depth`` and the pose.
+    matching intrinsics (:func:`scale_intrinsics`, not the paper's mistyped ``K_up``: each
+    sub-pixel centre is then exactly where it lies in the source pixel), moved by ``T_tgt_src``,
+    projected with ``K`` and z-buffered into a target depth map (as :func:`splat_depth`). The
+    source image is then sampled bilinearly at the splatted points (:func:`inverse_warp` with the
+    splatted depth and the exact ``T_tgt_src^-1``), as the official code does, rather than the
+    paper's nearest-neighbour colour splat: holes stay invalid, the nearest surface wins, and
+    gradients reach ``image``, ``depth`` and the pose (a colour splat has none for the pose).
 
     Speed: the ``upscale^2 H W`` points are projected and z-buffered without autograd; only the
     ``H W`` winners' depths are recomputed with gradient, so the backward pass is image-sized.
 
     Args:
         image: ``[B, C, H, W]`` source view (masks may ride along as extra channels).
-        depth: ``[B, 1, H, W]`` source view's depth; ``<= 0`` is no depth.
+        depth: ``[B, 1, H, W]`` source view's depth; ``<= 0`` (or not finite) is no depth.
         T_tgt_src: ``[B, 4, 4]`` maps source-camera points to target-camera coordinates.
         K: ``[B, 3, 3]`` intrinsics of both views (at ``H x W``).
-        upscale: integer pre-upsampling factor ``alpha`` of the depth (1 = none). Holes on real
-            data: 4.8% at 1, 0.8% at 2, 0.7% at 3.
+        upscale: integer pre-upsampling factor ``alpha`` of the depth (1 = none, at most 16).
+            Holes on real data: 4.8% at 1, 0.8% at 2, 0.7% at 3.
         eps: points at depth ``<= eps`` in the target camera are behind it and never splat.
 
     Returns:
@@ -641,33 +667,46 @@ def forward_warp(
     check_shape(depth, "B 1 H W", "depth", dims)
     check_shape(T_tgt_src, "B 4 4", "T_tgt_src", dims)
     check_shape(K, "B 3 3", "K", dims)
-    if isinstance(upscale, bool) or not isinstance(upscale, int) or upscale < 1:
-        raise ValueError(f"upscale: expected an integer >= 1, got {upscale!r}")
+    if isinstance(upscale, bool) or not isinstance(upscale, int) or not 1 <= upscale <= 16:
+        raise ValueError(f"upscale: expected an integer in [1, 16], got {upscale!r}")
     B, _, H, W = depth.shape
+    if H * W >= 2**24:
+        raise ValueError(f"image: expected fewer than 2^24 pixels, got {H} x {W}")
     a = upscale
+    # Sub-pixel (i, j) of source pixel (v, u) sits at (a v + i, a u + j) on the upsampled grid and
+    # has depth D(v, u) (nearest upsampling). With M = K R K_up^-1 and k = K t its projection is
+    # p = D(v, u) (C(v, u) + O(i, j)) + k: C = M_a [u, v, 1]^T the rays of the sub-pixels (0, 0)
+    # (M_a: M with its first two columns times a) and O(i, j) = j M[:, 0] + i M[:, 1].
     M, k = _reprojection(T_tgt_src, scale_intrinsics(K, a), K, depth.dtype)
+    M_a = M * M.new_tensor([a, a, 1])
+    sub = torch.arange(a, dtype=M.dtype, device=M.device)
+    offsets = M[:, :, 0, None, None] * sub + M[:, :, 1, None, None] * sub[:, None]  # [B, 3, a, a]
+    has_depth = (depth > 0) & depth.isfinite()
     with torch.no_grad():
-        # p ~ D_up M p_up + k on the upsampled grid, in place; D_up(v*a+i, u*a+j) = D(v, u) is a
-        # broadcast over the [H, a, W, a] view (nearest upsampling, exact, never materialised).
-        u = torch.arange(W * a, dtype=M.dtype, device=M.device)
-        v = torch.arange(H * a, dtype=M.dtype, device=M.device)[:, None]
-        p = M[:, :, 0, None, None] * u + M[:, :, 1, None, None] * v + M[:, :, 2, None, None]  # [B, 3, Ha, Wa]
-        p.view(B, 3, H, a, W, a).mul_(depth.view(B, 1, H, 1, W, 1)).add_(k.view(B, 3, 1, 1, 1, 1))
+        # Rows x and y plus 0.5 row z: floor(p_x / p_z) is then the nearest pixel (round half up).
+        half = M.new_tensor([[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1]])
+        centre = torch.addcmul((half @ k[..., None]).view(B, 3, 1, 1), _rays(half @ M_a, H, W), depth)
+        o = (half @ offsets.view(B, 3, a * a)).view(B, 3, 1, a, 1, a)
+        p = centre.view(B, 3, H, 1, W, 1)  # [B, 3, H, a, W, a]
+        if a > 1:
+            p = torch.addcmul(p, depth.reshape(B, 1, H, 1, W, 1), o)
         z = p[:, 2]
-        inv_z = z.reciprocal()
-        x = p[:, 0].mul_(inv_z).add_(0.5).floor_()  # nearest target pixel (round half up)
-        y = p[:, 1].mul_(inv_z).add_(0.5).floor_()
-        keep = (z > eps) & (x >= 0) & (x < W) & (y >= 0) & (y < H)
-        keep.view(B, H, a, W, a).logical_and_((depth > 0).view(B, H, 1, W, 1))  # no depth: never splat
-        winner = _zbuffer(x.view(B, -1), y.view(B, -1), inv_z.view(B, -1), keep.view(B, -1), H, W)
+        x = p[:, 0].div_(z).floor_()
+        y = p[:, 1].div_(z).floor_()
+        keep = z > eps
+        keep &= has_depth.view(B, H, 1, W, 1)  # no depth: never splat
+        # Point id: source pixel << 8 | sub-pixel, so the winner decodes without divisions.
+        pixel = torch.arange(H * W, device=M.device).view(H, 1, W, 1) << 8
+        ids = pixel | torch.arange(a * a, device=M.device).view(1, a, 1, a)
+        winner = _zbuffer(x.view(B, -1), y.view(B, -1), z.view(B, -1), keep.view(B, -1), ids.view(-1), H, W)
     # The winners' depth, recomputed with gradient (to depth and pose) for H*W points only.
-    hit = winner >= 0
-    w = winner.clamp(min=0)
-    row, col = w // (W * a), w % (W * a)
-    d = depth.view(B, -1).gather(1, (row // a) * W + col // a)
-    ray_z = M[:, 2, 0, None] * col + M[:, 2, 1, None] * row + M[:, 2, 2, None]
-    warped_depth = torch.where(hit, d * ray_z + k[:, 2, None], 0).view(B, 1, H, W)
-    warped, valid, _ = inverse_warp_with_depth(image, warped_depth, invert_pose(T_tgt_src), K, eps)
+    hit = winner.view(B, -1) >= 0
+    w = winner.view(B, -1).clamp(min=0)
+    src, offset = w >> 8, w & 0xFF
+    ray_z = _rays(M_a[:, 2:], H, W).view(B, -1).gather(1, src) + offsets[:, 2].reshape(B, -1).gather(1, offset)
+    z_w = depth.reshape(B, -1).gather(1, src) * ray_z + k[:, 2, None]
+    warped_depth = torch.where(hit, z_w, 0).view(B, 1, H, W)
+    warped, valid, _ = inverse_warp_with_depth(image, warped_depth, invert_pose(T_tgt_src), K, eps=eps)
     return warped, warped_depth * valid.to(warped_depth.dtype), valid
 
 

@@ -9,6 +9,8 @@ convention slip shows up as errors of 0.25-0.5 px, an occlusion error as a wrong
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import pytest
 import torch
 import torch.nn.functional as F
@@ -122,14 +124,24 @@ def visible_in_source(scene, X: torch.Tensor, K: torch.Tensor, margin: float = 1
     return visible_from(scene, X, K, torch.eye(4, dtype=X.dtype).expand(X.shape[0], 4, 4), margin)
 
 
-def _scene_case(scene, pose, dtype=DT):
-    K = _K(dtype=dtype)
-    eye = torch.eye(4, dtype=dtype)[None]
-    T_tgt_src = _pose(pose, dtype)
-    src, depth_src, _, _ = render(scene, eye, K)
+class Case(NamedTuple):
+    K: torch.Tensor  # [1, 3, 3]
+    T_tgt_src: torch.Tensor  # [1, 4, 4]
+    src: torch.Tensor  # [1, 3, H, W] source image (texture)
+    depth_src: torch.Tensor  # [1, 1, H, W]
+    tgt: torch.Tensor  # [1, 3, H, W] ray-cast target image
+    depth_tgt: torch.Tensor  # [1, 1, H, W]
+    ident_tgt: torch.Tensor  # [1, 1, H, W] surface seen by each target pixel
+    check: torch.Tensor  # [1, 1, H, W] bool: target pixels a warp can reproduce (see interior, visible_in_source)
+
+
+def _scene_case(scene, pose) -> Case:
+    K = _K()
+    T_tgt_src = _pose(pose)
+    src, depth_src, _, _ = render(scene, torch.eye(4, dtype=DT)[None], K)
     tgt, depth_tgt, ident_tgt, X_tgt = render(scene, T_tgt_src, K)
     check = interior(ident_tgt) & visible_in_source(scene, X_tgt, K)
-    return K, T_tgt_src, src, depth_src, tgt, depth_tgt, check
+    return Case(K, T_tgt_src, src, depth_src, tgt, depth_tgt, ident_tgt, check)
 
 
 def _max_err(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -188,71 +200,74 @@ def test_integer_shift_moves_content_exactly(shift):
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("scene, pose", [(FRONTO, SIDESTEP), (TILTED, SIDESTEP), (TILTED, FORWARD), (BOX_WALL, SIDESTEP)])
 def test_inverse_warp_reproduces_rendered_target(scene, pose, dtype):
-    K, T_tgt_src, src, _, tgt, depth_tgt, check = _scene_case(scene, pose)
-    cast_ = lambda x: x.to(dtype)  # noqa: E731
-    warped, valid = G.inverse_warp(cast_(src), cast_(depth_tgt), cast_(G.invert_pose(T_tgt_src)), cast_(K))
-    assert check.sum() > 0.3 * H * W
-    assert valid.bool()[check].all()
-    err = _max_err(warped.double(), tgt, check)
-    # (u, v) bilinear of an affine function is exact; Z_src is smooth on each surface.
-    tol = 2e-3 if dtype == torch.float32 else 1e-6
+    c = _scene_case(scene, pose)
+    src, depth_tgt, T_src_tgt, K = (x.to(dtype) for x in (c.src, c.depth_tgt, G.invert_pose(c.T_tgt_src), c.K))
+    warped, valid = G.inverse_warp(src, depth_tgt, T_src_tgt, K)
+    assert c.check.sum() > 0.3 * H * W
+    assert valid.bool()[c.check].all()
+    err = _max_err(warped.double(), c.tgt, c.check)
+    # (u, v): bilinear sampling of an affine function is exact; Z_src is smooth on each surface.
+    tol = 1e-4 if dtype == torch.float32 else 1e-9
     assert err[0] < tol and err[1] < tol, err
-    assert err[2] < 2e-3 * 9, err
+    assert err[2] < 2e-3, err
 
 
 @pytest.mark.parametrize("scene, pose, tol_px", [(FRONTO, SIDESTEP, 0.01), (TILTED, SIDESTEP, 0.08), (TILTED, FORWARD, 0.08), (BOX_WALL, SIDESTEP, 0.01)])
 @pytest.mark.parametrize("upscale", [1, 2])
 def test_forward_warp_reproduces_rendered_target(scene, pose, tol_px, upscale):
-    K, T_tgt_src, src, depth_src, tgt, depth_tgt, check = _scene_case(scene, pose)
-    warped, warped_depth, valid = G.forward_warp(src, depth_src, T_tgt_src, K, upscale)
-    ok = check & valid.bool()
+    # Error sources: the splatted depth is that of a point up to half a pixel away (exact on a
+    # fronto-parallel plane, ~1% on the tilted one), then bilinear sampling.
+    c = _scene_case(scene, pose)
+    warped, warped_depth, valid = G.forward_warp(c.src, c.depth_src, c.T_tgt_src, c.K, upscale)
+    ok = c.check & valid.bool()
     assert ok.sum() > 0.3 * H * W
-    err = _max_err(warped, tgt, ok)
+    err = _max_err(warped, c.tgt, ok)
     assert err[0] < tol_px and err[1] < tol_px, err
-    assert err[2] < 0.01 * 9, err
-    # The splatted depth is the depth of a point within half a pixel: close to the truth.
-    rel = ((warped_depth - depth_tgt).abs() / depth_tgt)[ok]
+    assert err[2] < 0.01, err
+    rel = ((warped_depth - c.depth_tgt).abs() / c.depth_tgt)[ok]
     assert rel.max() < 0.02, rel.max()
     # Nowhere valid on the wrong surface (e.g. a box point splatted through a hole onto wall).
-    wrong = valid.bool() & interior(_scene_ident(scene, T_tgt_src, K)) & ((warped_depth - depth_tgt).abs() > 0.05 * depth_tgt)
-    assert not wrong.any()
-
-
-def _scene_ident(scene, T_tgt_src, K):
-    return render(scene, T_tgt_src, K)[2]
+    far_off = (warped_depth - c.depth_tgt).abs() > 0.05 * c.depth_tgt
+    assert not (valid.bool() & interior(c.ident_tgt) & far_off).any()
 
 
 def test_forward_warp_z_buffer_keeps_the_occluder():
     # The camera steps sideways: the near box slides over wall points that the source sees.
-    K, T_tgt_src, src, depth_src, tgt, depth_tgt, _ = _scene_case(BOX_WALL, WIDE)
-    _, _, ident_tgt, X_tgt = render(BOX_WALL, T_tgt_src, K)
-    box = interior(ident_tgt) & (ident_tgt == 1)
+    c = _scene_case(BOX_WALL, WIDE)
+    box = interior(c.ident_tgt) & (c.ident_tgt == 1)
     # Where the ray through a target box pixel continues, it hits the wall at a point the source sees.
     uv = G.pixel_grid(H, W, dtype=DT)[:2][None]
-    _, X_wall, _ = cast(BOX_WALL[:1], uv, K, T_tgt_src)
-    contested = box & visible_in_source(BOX_WALL, X_wall, K, margin=0)
+    _, X_wall, _ = cast(BOX_WALL[:1], uv, c.K, c.T_tgt_src)
+    contested = box & visible_in_source(BOX_WALL, X_wall, c.K, margin=0)
     assert contested.sum() >= 30, contested.sum()
     for upscale in (1, 2, 3):
-        _, warped_depth, valid = G.forward_warp(src, depth_src, T_tgt_src, K, upscale)
+        _, warped_depth, valid = G.forward_warp(c.src, c.depth_src, c.T_tgt_src, c.K, upscale)
         won = valid.bool() & contested
         assert won.sum() >= 0.9 * contested.sum()
-        torch.testing.assert_close(warped_depth[won], depth_tgt[won], rtol=0.01, atol=0)  # ~4 m, not 9 m
+        torch.testing.assert_close(warped_depth[won], c.depth_tgt[won], rtol=0.01, atol=0)  # ~4 m, not 9 m
 
 
 def test_hole_fraction_falls_with_upscale():
-    K, T_tgt_src, src, depth_src, _, _, check = _scene_case(BOX_WALL, FORWARD)
-    holes = []
-    for upscale in (1, 2, 3):
-        _, _, valid = G.forward_warp(src, depth_src, T_tgt_src, K, upscale)
-        holes.append(1 - valid[check].mean().item())
-    assert holes[0] > 0.2, holes  # ~1.25x magnification leaves many holes at 1
-    assert holes[0] > holes[1] >= holes[2], holes
-    assert holes[1] < 0.01, holes
+    def holes(scene, pose):
+        c = _scene_case(scene, pose)
+        out = []
+        for upscale in (1, 2, 3):
+            _, _, valid = G.forward_warp(c.src, c.depth_src, c.T_tgt_src, c.K, upscale)
+            out.append(1 - valid[c.check].mean().item())
+        return out
+
+    # ~1.25x magnification: many holes at 1, none once the sub-pixel spacing is below a pixel.
+    h = holes(BOX_WALL, FORWARD)
+    assert h[0] > 0.2 and h[1] < 0.01 and h[2] <= h[1], h
+    # ~2.2x (5 m -> 2.3 m): holes at 1 and 2, none at 3.
+    h = holes(FRONTO, (0.01, 0.0, -2.7, 0.0, 0.01, 0.0))
+    assert h[0] > h[1] > h[2] and h[1] > 0.05 and h[2] < 0.01, h
 
 
 @pytest.mark.parametrize("scene, pose", [(TILTED, SIDESTEP), (TILTED, FORWARD), (BOX_WALL, SIDESTEP)])
 def test_forward_then_inverse_returns_the_input(scene, pose):
-    K, T_tgt_src, src, depth_src, _, _, _ = _scene_case(scene, pose)
+    c = _scene_case(scene, pose)
+    K, T_tgt_src, src, depth_src = c.K, c.T_tgt_src, c.src, c.depth_src
     warped, _, valid_fw = G.forward_warp(src, depth_src, T_tgt_src, K, 2)
     back, valid_back = G.inverse_warp(warped, depth_src, T_tgt_src, K)
     # Where the whole bilinear stencil in the forward-warped image is valid.
@@ -268,10 +283,10 @@ def test_forward_then_inverse_returns_the_input(scene, pose):
 
 @pytest.mark.parametrize("scene", [TILTED, BOX_WALL])
 def test_static_scene_forward_and_inverse_agree(scene):
-    K, T_tgt_src, src, depth_src, _, depth_tgt, check = _scene_case(scene, SIDESTEP)
-    fw, _, valid_fw = G.forward_warp(src, depth_src, T_tgt_src, K)
-    iw, valid_iw = G.inverse_warp(src, depth_tgt, G.invert_pose(T_tgt_src), K)
-    ok = check & valid_fw.bool() & valid_iw.bool()
+    c = _scene_case(scene, SIDESTEP)
+    fw, _, valid_fw = G.forward_warp(c.src, c.depth_src, c.T_tgt_src, c.K)
+    iw, valid_iw = G.inverse_warp(c.src, c.depth_tgt, G.invert_pose(c.T_tgt_src), c.K)
+    ok = c.check & valid_fw.bool() & valid_iw.bool()
     assert ok.sum() > 0.3 * H * W
     err = _max_err(fw, iw, ok)
     assert err[0] < 0.05 and err[1] < 0.05 and err[2] < 0.05, err
@@ -292,8 +307,14 @@ def test_no_depth_and_behind_camera_are_invalid():
     assert valid.sum() == H * W - 100 - 25
     warped, warped_depth, valid = G.forward_warp(image, depth, T, K)
     assert not valid[..., 10:20, 10:20].any() and (warped_depth[..., 10:20, 10:20] == 0).all()
-    # A 1/Z z-buffer would let Z = 0 win everything: it must never splat.
     assert (warped_depth[valid.bool()] == 5).all()
+    # Moving 1 m back, a no-depth pixel's "point" (the camera centre) would sit at Z = 1 in the
+    # target, in front of everything, at the principal point: it must never splat.
+    T_away = T.clone()
+    T_away[0, 2, 3] = 1.0
+    _, warped_depth, valid = G.forward_warp(image, depth, T_away, K)
+    assert valid[..., 14:30, 21:38].all()  # around the principal point: no pixel lost to a no-depth point
+    torch.testing.assert_close(warped_depth[valid.bool()], torch.full_like(warped_depth[valid.bool()], 6.0))
     T_back = T.clone()
     T_back[0, 2, 3] = -6.0  # everything ends up behind the camera
     _, valid = G.inverse_warp(image, depth, T_back, K)
@@ -320,10 +341,31 @@ def test_splat_keeps_nearest_whatever_the_order():
         assert depth.flatten().tolist() == [0.0, 2.5, 0.0, 0.0]
 
 
+@pytest.mark.parametrize("upscale", [1, 2, 3])
+def test_forward_warp_matches_the_plain_composition(upscale):
+    # The fused fast path equals: nearest-upsample the depth, reproject with scaled K, splat_depth,
+    # inverse-warp the image with the splatted depth and the inverse pose.
+    g = torch.Generator().manual_seed(5)
+    image = torch.rand(2, 3, H, W, generator=g, dtype=DT)
+    depth = 2 + 6 * torch.rand(2, 1, H, W, generator=g, dtype=DT)
+    depth[0, 0, 3:9, 4:12] = 0  # no depth
+    K = _K(2)
+    T_tgt_src = torch.cat([_pose(SIDESTEP), _pose(FORWARD)])
+    warped, warped_depth, valid = G.forward_warp(image, depth, T_tgt_src, K, upscale)
+    up = depth.repeat_interleave(upscale, -1).repeat_interleave(upscale, -2)
+    uv, z = G.reproject(up, T_tgt_src, G.scale_intrinsics(K, upscale), K)
+    ref_depth, ref_hit = G.splat_depth(uv, torch.where(up > 0, z, 0), H, W)
+    ref_warped, ref_valid = G.inverse_warp(image, ref_depth, G.invert_pose(T_tgt_src), K)
+    assert torch.equal(valid, ref_valid)
+    assert valid.mean() > 0.5
+    torch.testing.assert_close(warped_depth, ref_depth * ref_valid, atol=1e-12, rtol=0)
+    torch.testing.assert_close(warped, ref_warped, atol=1e-12, rtol=0)
+
+
 def test_batch_elements_do_not_mix():
-    K, T_tgt_src, src, depth_src, _, _, _ = _scene_case(BOX_WALL, SIDESTEP)
-    T2 = torch.cat([T_tgt_src, _pose(FORWARD)])
-    src2, depth2, K2 = torch.cat([src, src.flip(-1)]), torch.cat([depth_src, depth_src.flip(-1)]), K.expand(2, 3, 3)
+    c = _scene_case(BOX_WALL, SIDESTEP)
+    T2 = torch.cat([c.T_tgt_src, _pose(FORWARD)])
+    src2, depth2, K2 = torch.cat([c.src, c.src.flip(-1)]), torch.cat([c.depth_src, c.depth_src.flip(-1)]), c.K.expand(2, 3, 3)
     batched = G.forward_warp(src2, depth2, T2, K2, 2)
     for b in range(2):
         single = G.forward_warp(src2[b : b + 1], depth2[b : b + 1], T2[b : b + 1], K2[b : b + 1], 2)

@@ -12,8 +12,8 @@ import pytest
 from pycocotools import mask as mask_utils
 
 from vis_annotate.instances import TrackedInstances
+from vis_annotate.writers.atomic import atomic_path
 from vis_annotate.writers.instadm import (
-    atomic_path,
     read_flow,
     segmentation_stack,
     write_cam,

@@ -53,7 +53,6 @@ class RunConfig:
     max_lost: int = 5
     min_hits: int = 2
     motion: bool = True
-    extend: bool = True
     align_radius: int = 2
     # write
     val_fraction: float = 0.1

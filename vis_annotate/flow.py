@@ -13,6 +13,7 @@ Two methods, behind one small interface (:class:`FlowMethod`):
 
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 from typing import Protocol
 
@@ -171,6 +172,14 @@ def build_flow(name: str, **options) -> FlowMethod:
     raise ValueError(f"unknown flow method {name!r}: expected 'dis' or 'raft'")
 
 
+@lru_cache(maxsize=8)
+def _grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel-centre coordinates ``x, y`` of an ``h x w`` image, ``[H, W]`` float32 each."""
+    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    xs.flags.writeable = ys.flags.writeable = False
+    return xs, ys
+
+
 def warp_backward(image: np.ndarray, flow: np.ndarray, *, interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
     """Sample ``image`` at ``x + flow(x)``: the image of the flow's second frame seen in its first.
 
@@ -181,8 +190,7 @@ def warp_backward(image: np.ndarray, flow: np.ndarray, *, interpolation: int = c
     Returns:
         Same shape as ``image``; pixels that sample outside the image are 0.
     """
-    h, w = flow.shape[:2]
-    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    xs, ys = _grid(*flow.shape[:2])
     return cv2.remap(
         image, xs + flow[..., 0], ys + flow[..., 1], interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0
     )
@@ -199,13 +207,21 @@ def warp_masks(masks: np.ndarray, flow_back: np.ndarray) -> np.ndarray:
         ``[N, H, W]`` bool masks in frame t+1, binarised at 0.5 after bilinear sampling (as the
         paper rounds after each warp).
     """
+    out = np.zeros_like(masks, dtype=bool)
     if len(masks) == 0:
-        return masks.copy()
-    out = np.empty_like(masks, dtype=bool)
+        return out
     h, w = flow_back.shape[:2]
-    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    xs, ys = _grid(h, w)
     mx, my = xs + flow_back[..., 0], ys + flow_back[..., 1]
+    # A pixel of frame t+1 can only sample a mask pixel within the largest flow of its box.
+    reach = int(np.ceil(np.abs(flow_back).max())) + 2
     for i, m in enumerate(masks):
-        warped = cv2.remap(m.astype(np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        out[i] = warped > 0.5
+        rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+        if not len(rows):
+            continue
+        y0, y1 = max(rows[0] - reach, 0), min(rows[-1] + 1 + reach, h)
+        x0, x1 = max(cols[0] - reach, 0), min(cols[-1] + 1 + reach, w)
+        win = (slice(y0, y1), slice(x0, x1))
+        warped = cv2.remap(m.astype(np.float32), mx[win], my[win], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        out[i][win] = warped > 0.5
     return out

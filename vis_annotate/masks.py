@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
+import cv2
 import numpy as np
 
-__all__ = ["areas", "bbox", "centroids", "iou_matrix", "occlusion_aware_iou", "aligned_iou", "shift_mask", "remove_overlaps"]
+__all__ = ["DetectionIndex", "areas", "bbox", "centroids", "iou_matrix", "shift_mask", "remove_overlaps"]
 
 
 def areas(masks: np.ndarray) -> np.ndarray:
     """``[N]`` pixel counts of ``[N, H, W]`` masks."""
-    return np.count_nonzero(masks.reshape(len(masks), -1), axis=1)
+    return np.count_nonzero(masks, axis=(1, 2))
 
 
 def centroids(masks: np.ndarray) -> np.ndarray:
@@ -24,12 +27,11 @@ def centroids(masks: np.ndarray) -> np.ndarray:
 
 def bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
     """``(y0, y1, x0, x1)`` (half-open) bounding box of a ``[H, W]`` mask, None when empty."""
-    rows, cols = mask.any(axis=1), mask.any(axis=0)
-    if not rows.any():
+    rows = np.flatnonzero(mask.any(axis=1))
+    if not len(rows):
         return None
-    y0, x0 = int(rows.argmax()), int(cols.argmax())
-    y1, x1 = len(rows) - int(rows[::-1].argmax()), len(cols) - int(cols[::-1].argmax())
-    return y0, y1, x0, x1
+    cols = np.flatnonzero(mask[rows[0] : rows[-1] + 1].any(axis=0))
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
 def _pairs(boxes_a: list, boxes_b: list):
@@ -45,10 +47,13 @@ def _pairs(boxes_a: list, boxes_b: list):
                 yield i, j, (slice(y0, y1), slice(x0, x1))
 
 
-def _intersections(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``[N, M]`` pixel counts of ``a[i] & b[j]``, computed on overlapping boxes only."""
+def _intersections(a: np.ndarray, b: np.ndarray, boxes_a: list | None = None, boxes_b: list | None = None) -> np.ndarray:
+    """``[N, M]`` pixel counts of ``a[i] & b[j]``, computed on overlapping boxes only (boxes that
+    contain the masks may be given)."""
     inter = np.zeros((len(a), len(b)))
-    for i, j, win in _pairs([bbox(m) for m in a], [bbox(m) for m in b]):
+    boxes_a = boxes_a if boxes_a is not None else [bbox(m) for m in a]
+    boxes_b = boxes_b if boxes_b is not None else [bbox(m) for m in b]
+    for i, j, win in _pairs(boxes_a, boxes_b):
         inter[i, j] = np.count_nonzero(a[i][win] & b[j][win])
     return inter
 
@@ -73,79 +78,129 @@ def iou_matrix(a: np.ndarray, b: np.ndarray, valid: np.ndarray | None = None) ->
     return np.where(union > 0, inter / np.maximum(union, 1), 0.0)
 
 
-def occlusion_aware_iou(pred: np.ndarray, dets: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
-    """IoU of predicted masks with disjoint detections, not counting pixels other detections explain.
+class DetectionIndex:
+    """The disjoint detections of one frame, indexed once for the scores of many predictions.
 
-    A prediction's pixels that fall on *another* detection are left out of its union with detection
-    ``j``: they are hidden by (or belong to) that other object. A partly occluded object then still
-    matches its visible part. With ``U`` the union of all detections,
-    ``IoU_ij = |p_i & d_j| / (|p_i - U| + |d_j|)``, which is the plain IoU when ``p_i`` touches no
-    other detection.
-
-    Args:
-        pred: ``[N, H, W]`` bool predictions.
-        dets: ``[M, H, W]`` bool detections, pairwise disjoint.
-        valid: ``[H, W]`` bool; only these pixels count.
-
-    Returns:
-        ``[N, M]`` float64.
-    """
-    n, m = len(pred), len(dets)
-    if n == 0 or m == 0:
-        return np.zeros((n, m))
-    if valid is not None:
-        pred, dets = pred & valid, dets & valid
-    union_all = dets.any(axis=0)
-    inter = _intersections(pred, dets)
-    outside = areas(pred & ~union_all).astype(np.float64)
-    denom = outside[:, None] + areas(dets)[None, :]
-    return np.where(denom > 0, inter / np.maximum(denom, 1), 0.0)
-
-
-def aligned_iou(pred: np.ndarray, dets: np.ndarray, radius: int) -> np.ndarray:
-    """:func:`occlusion_aware_iou`, each prediction moved by the integer shift within ``radius``
-    pixels (in x and y) that fits each detection best: a prediction's position is uncertain by a
-    pixel or two, which decides the IoU of thin objects.
+    Both scores leave out of a prediction's union with detection ``j`` the pixels that fall on
+    *another* detection: they are hidden by (or belong to) that other object, so a partly occluded
+    object still matches its visible part. With ``U`` the union of all detections,
+    ``IoU_ij = |p_i & d_j| / (|p_i - U| + |d_j|)``, the plain IoU when ``p_i`` touches no other
+    detection.
 
     Args:
-        pred: ``[N, H, W]`` bool predictions.
-        dets: ``[M, H, W]`` bool detections, pairwise disjoint.
-        radius: largest shift tried, pixels.
-
-    Returns:
-        ``[N, M]`` float64.
+        masks: ``[M, H, W]`` bool detections, pairwise disjoint.
     """
-    n, m = len(pred), len(dets)
-    out = np.zeros((n, m))
-    if n == 0 or m == 0:
-        return out
-    h, w = pred.shape[1:]
-    free = ~dets.any(axis=0)  # pixels no detection claims
-    det_area = areas(dets)
-    det_boxes = [bbox(d) for d in dets]
-    for i, p in enumerate(pred):
-        box = bbox(p)
+
+    def __init__(self, masks: np.ndarray):
+        self.masks = masks
+        self.boxes = [bbox(m) for m in masks]
+        self.areas = areas(masks)
+        self.owner = np.full(masks.shape[1:], -1, np.int32)  # detection index of each pixel, -1 none
+        for j, (m, box) in enumerate(zip(masks, self.boxes)):
+            if box is not None:
+                win = (slice(box[0], box[1]), slice(box[2], box[3]))
+                self.owner[win][m[win]] = j
+        self.free = self.owner < 0
+
+    def __len__(self) -> int:
+        return len(self.masks)
+
+    def touches_others(self, j: int) -> bool:
+        """Whether detection ``j`` touches the image border or comes within 2 px of another
+        detection (a 1-px boundary error on both sides opens a gap of 2)."""
+        box = self.boxes[j]
         if box is None:
-            continue
+            return False
+        h, w = self.owner.shape
         y0, y1, x0, x1 = box
-        crop = p[y0:y1, x0:x1]
-        grown = (y0 - radius, y1 + radius, x0 - radius, x1 + radius)
-        for _, j, _ in _pairs([grown], det_boxes):
-            best = 0.0
-            for dy in range(-radius, radius + 1):
-                for dx in range(-radius, radius + 1):
-                    # The shifted crop, clipped to the image.
+        if y0 == 0 or x0 == 0 or y1 == h or x1 == w:
+            return True
+        win = (slice(max(y0 - 2, 0), y1 + 2), slice(max(x0 - 2, 0), x1 + 2))
+        grown = cv2.dilate(self.masks[j][win].astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        around = self.owner[win][grown]
+        return bool(((around >= 0) & (around != j)).any())
+
+    def iou(self, pred: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+        """``[N, M]`` occlusion-aware IoU of ``[N, H, W]`` predictions, counted on ``valid`` pixels."""
+        n, m = len(pred), len(self.masks)
+        if n == 0 or m == 0:
+            return np.zeros((n, m))
+        pred_boxes = [bbox(p) for p in pred]
+        outside = np.zeros(n)
+        for i, (p, box) in enumerate(zip(pred, pred_boxes)):
+            if box is not None:
+                win = (slice(box[0], box[1]), slice(box[2], box[3]))
+                keep = self.free[win] if valid is None else self.free[win] & valid[win]
+                outside[i] = np.count_nonzero(p[win] & keep)
+        if valid is None:
+            inter = _intersections(pred, self.masks, pred_boxes, self.boxes)
+            det_area = self.areas
+        else:
+            dets = self.masks & valid
+            inter = _intersections(pred & valid, dets, pred_boxes, self.boxes)
+            det_area = areas(dets)
+        denom = outside[:, None] + det_area[None, :]
+        return np.where(denom > 0, inter / np.maximum(denom, 1), 0.0)
+
+    def aligned_iou(self, pred: np.ndarray, radius: int | Sequence[int], columns: Sequence[int] | None = None) -> np.ndarray:
+        """``[N, M]`` occlusion-aware IoU, each prediction moved by the integer shift within
+        ``radius`` pixels (in x and y) that fits each detection best: a predicted position is
+        uncertain by a pixel or two, which decides the IoU of thin objects.
+
+        Args:
+            pred: ``[N, H, W]`` bool predictions.
+            radius: largest shift tried, pixels: one for all predictions, or ``[N]``.
+            columns: the detections to score (default all); the others stay 0.
+        """
+        n, m = len(pred), len(self.masks)
+        out = np.zeros((n, m))
+        if n == 0 or m == 0:
+            return out
+        h, w = self.owner.shape
+        wanted = set(range(m) if columns is None else columns)
+        radii = [radius] * n if isinstance(radius, int) else list(radius)
+        for i, (p, radius) in enumerate(zip(pred, radii)):
+            box = bbox(p)
+            if box is None:
+                continue
+            y0, y1, x0, x1 = box
+            crop = p[y0:y1, x0:x1]
+            grown = (y0 - radius, y1 + radius, x0 - radius, x1 + radius)
+            for _, j, _ in _pairs([grown], self.boxes):
+                if j not in wanted:
+                    continue
+
+                def score(dy: int, dx: int) -> float:
+                    # The crop shifted by (dx, dy), clipped to the image.
                     ty0, ty1, tx0, tx1 = max(y0 + dy, 0), min(y1 + dy, h), max(x0 + dx, 0), min(x1 + dx, w)
                     if ty0 >= ty1 or tx0 >= tx1:
-                        continue
+                        return 0.0
                     sub = crop[ty0 - y0 - dy : ty1 - y0 - dy, tx0 - x0 - dx : tx1 - x0 - dx]
                     win = (slice(ty0, ty1), slice(tx0, tx1))
-                    inter = np.count_nonzero(sub & dets[j][win])
-                    if inter:
-                        outside = np.count_nonzero(sub & free[win])
-                        best = max(best, inter / (outside + det_area[j]))
-            out[i, j] = best
-    return out
+                    inter = np.count_nonzero(sub & self.masks[j][win])
+                    if not inter:
+                        return 0.0
+                    return inter / (np.count_nonzero(sub & self.free[win]) + self.areas[j])
+
+                # Hill-climb from no shift over the 8-neighbourhood, within the radius.
+                pos, best = (0, 0), score(0, 0)
+                seen = {pos}
+                while True:
+                    step = None
+                    for dy in (-1, 0, 1):
+                        for dx in (-1, 0, 1):
+                            cand = (pos[0] + dy, pos[1] + dx)
+                            if cand in seen or max(abs(cand[0]), abs(cand[1])) > radius:
+                                continue
+                            seen.add(cand)
+                            value = score(*cand)
+                            if value > best:
+                                best, step = value, cand
+                    if step is None:
+                        break
+                    pos = step
+                out[i, j] = best
+        return out
 
 
 def shift_mask(mask: np.ndarray, dx: float, dy: float) -> np.ndarray:
@@ -177,6 +232,10 @@ def remove_overlaps(masks: np.ndarray, priority: np.ndarray) -> np.ndarray:
     out = np.zeros_like(masks, dtype=bool)
     taken = np.zeros(masks.shape[1:], dtype=bool)
     for i in order:
-        out[i] = masks[i] & ~taken
-        taken |= out[i]
+        box = bbox(masks[i])
+        if box is None:
+            continue
+        win = (slice(box[0], box[1]), slice(box[2], box[3]))
+        out[i][win] = masks[i][win] & ~taken[win]
+        taken[win] |= out[i][win]
     return out

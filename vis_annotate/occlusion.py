@@ -55,11 +55,12 @@ def non_occluded(
     xs = np.arange(w, dtype=np.float32)[None, :] + flow[..., 0]
     ys = np.arange(h, dtype=np.float32)[:, None] + flow[..., 1]
     inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
-    diff_sq = np.sum((flow + b_w) ** 2, axis=2)
-    f_sq = np.sum(flow**2, axis=2)
+    s = flow + b_w
+    diff_sq = s[..., 0] ** 2 + s[..., 1] ** 2
+    f_sq = flow[..., 0] ** 2 + flow[..., 1] ** 2
     if rule == "instadm":
-        tol = np.maximum(0.05 * np.sqrt(f_sq), 3.0)
-        consistent = diff_sq < tol**2
+        # |f + b_w| < max(0.05 |f|, 3)  <=>  |f + b_w|^2 < max(0.0025 |f|^2, 9)
+        consistent = diff_sq < np.maximum(0.0025 * f_sq, 9.0)
     else:
-        consistent = diff_sq <= alpha1 * (f_sq + np.sum(b_w**2, axis=2)) + alpha2
+        consistent = diff_sq <= alpha1 * (f_sq + b_w[..., 0] ** 2 + b_w[..., 1] ** 2) + alpha2
     return consistent & inside

@@ -226,7 +226,6 @@ def annotate_sequence(cfg: RunConfig, name: str) -> dict:
             max_lost=cfg.max_lost,
             min_hits=cfg.min_hits,
             motion=cfg.motion,
-            extend=cfg.extend,
             align_radius=cfg.align_radius,
         ),
         cfg.class_map,

@@ -5,11 +5,14 @@ and the detected mask are each other's best match with IoU above ``tau``, counte
 the forward-backward check finds non-occluded. This tracker keeps that score and goes beyond the
 consecutive-frame rule in the ways users of trackers ask for:
 
-- **Several motion cues.** A track is predicted into the next frame three ways: its mask warped
-  pixel by pixel with the backward flow (the paper's cue), its mask translated by the median flow
-  inside it (robust where the flow field is torn at thin or fast objects), and its mask translated
-  by its own constant-velocity estimate (the SORT-family cue, right where the flow is wrong).
-  The affinity of a (track, detection) pair is the best IoU among the cues.
+- **Several motion cues.** A track is predicted into the next frame four ways: its mask warped
+  pixel by pixel with the backward flow (the paper's cue, scored on non-occluded pixels), its mask
+  translated to where the flow carried it (robust where the flow field is torn at thin or fast
+  objects), its last whole shape translated at its own constant velocity (the SORT-family cue,
+  right where the flow is wrong), and that shape moved onto a detection near where it was expected,
+  its IoU damped by the distance (for young fast objects, whose flow is wrong and velocity not yet
+  known). The affinity of a (track, detection) pair is the best score among the cues; pixels of a
+  prediction that fall on another detection do not count against it (that object hides it).
 - **One-to-one assignment over all pairs.** Pairs with affinity above ``tau`` and agreeing classes
   are matched by an optimal assignment (Hungarian) of the total affinity; with two candidates this
   is the paper's mutual-best rule. Detections are put in a canonical order first, so the result does
@@ -28,14 +31,13 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from vis_annotate.classes import DEFAULT_CLASS_MAP
 from vis_annotate.flow import warp_masks
 from vis_annotate.instances import Detections, TrackedInstances
-from vis_annotate.masks import aligned_iou, areas, bbox, iou_matrix, occlusion_aware_iou, remove_overlaps, shift_mask
+from vis_annotate.masks import DetectionIndex, areas, bbox, iou_matrix, remove_overlaps, shift_mask
 
 __all__ = ["TrackerConfig", "MaskTracker", "track_sequence", "canonical_order", "suppress_duplicates"]
 
@@ -53,13 +55,13 @@ class TrackerConfig:
         duplicate_iou: detections overlapping a higher-scored one by more than this IoU are
             duplicates (a segmenter's car and truck masks of one object) and removed.
         velocity_smoothing: weight of the new observation in the velocity estimate (0..1].
-        whole_fraction: an observation smaller than this fraction of the track's last whole shape
-            is partial (occluded or cut by the border): it does not update the shape or velocity.
+        whole_fraction: an observation touching another detection or the image border and smaller
+            than this fraction of the track's last whole shape is partial (occluded or cut off): it
+            updates neither the shape nor the velocity.
+        noise_fraction: the same for an observation that touches nothing (looser: boundary noise).
         align_radius: the motion cues' predictions are aligned to each detection by up to this
-            many pixels (their position is uncertain by about that much).
-        extend: write masks for the frames before a track's first and after its last detection
-            while the object is mostly hidden by the border or another object (see ``_extensions``).
-        extend_min_area: smallest such mask, in pixels.
+            many pixels (their position is uncertain by about that much), the velocity cue's by a
+            pixel more for each frame since the shape was seen, up to three times as many.
     """
 
     tau: float = 0.5
@@ -69,10 +71,9 @@ class TrackerConfig:
     fill_gaps: bool = True
     duplicate_iou: float = 0.7
     velocity_smoothing: float = 0.6
-    whole_fraction: float = 0.85
+    whole_fraction: float = 0.9
+    noise_fraction: float = 0.7
     align_radius: int = 2
-    extend: bool = True
-    extend_min_area: int = 20
 
 
 @dataclass
@@ -88,8 +89,6 @@ class _Track:
     confirmed: int = 0  # velocity updates from two whole observations (not from the flow)
     observations: dict[int, tuple[np.ndarray, int, float]] = field(default_factory=dict)
     # frame -> (mask, COCO category, score)
-    whole: dict[int, bool] = field(default_factory=dict)  # frame -> the observation looked whole
-    velocities: dict[int, np.ndarray | None] = field(default_factory=dict)  # frame -> velocity after it
 
 
 def _centroid(mask: np.ndarray) -> np.ndarray:
@@ -100,15 +99,6 @@ def _centroid(mask: np.ndarray) -> np.ndarray:
     y0, _, x0, _ = box
     ys, xs = np.nonzero(mask[box[0] : box[1], box[2] : box[3]])
     return np.array([xs.mean() + x0, ys.mean() + y0])
-
-
-def _touches_others(mask: np.ndarray, masks: np.ndarray, index: int) -> bool:
-    """Whether ``mask`` touches the image border or another of ``masks`` (8-neighbourhood)."""
-    if mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any():
-        return True
-    grown = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    others = np.delete(masks, index, axis=0)
-    return bool(others.size and (others & grown).any())
 
 
 def canonical_order(detections: Detections) -> Detections:
@@ -188,19 +178,18 @@ class MaskTracker:
         groups = np.array([self.class_map[int(c)] for c in dets.category_ids], dtype=np.int64)
         if t > 0:
             self._advance(flow, flow_back)
-        affinity = self._affinity(dets, groups, valid)
+        index = DetectionIndex(dets.masks)
+        affinity = self._affinity(index, groups, valid)
         matched_tracks, matched_dets = self._assign(affinity)
 
         for ti, di in zip(matched_tracks, matched_dets):
-            self._observe(self._tracks[ti], dets, di, t, flow_back)
+            self._observe(self._tracks[ti], dets, index, di, t)
         for di in sorted(set(range(len(dets))) - set(matched_dets)):
             mask = dets.masks[di]
             track = _Track(
                 uid=self._next_uid, group=int(groups[di]), last_frame=t, mask=mask, carried=mask, shape=mask, shape_frame=t
             )
             track.observations[t] = (mask, int(dets.category_ids[di]), float(dets.scores[di]))
-            track.whole[t] = not _touches_others(mask, dets.masks, di)
-            track.velocities[t] = None
             self._next_uid += 1
             self._tracks.append(track)
 
@@ -236,40 +225,45 @@ class MaskTracker:
                     track.velocity = np.median(vals, axis=0).astype(np.float64)
             track.carried = mask
 
-    def _predictions(self, track: _Track) -> list[np.ndarray]:
-        """The track's mask predicted into the current frame, one per cue."""
-        preds = [track.carried]
+    def _predictions(self, track: _Track) -> list[tuple[np.ndarray, int]]:
+        """The track's mask predicted into the current frame, one per cue, each with the radius
+        (pixels) its position is uncertain by."""
+        preds = [(track.carried, 0)]
         if self.config.motion:
+            r = self.config.align_radius
             # The observed mask moved to where the flow carried it (its centroid's displacement).
             c = _centroid(track.carried)
             if not np.isnan(c).any():
-                preds.append(shift_mask(track.mask, *(c - _centroid(track.mask))))
-            # The whole shape moved at the track's own velocity.
+                preds.append((shift_mask(track.mask, *(c - _centroid(track.mask))), r))
+            # The whole shape moved at the track's own velocity; its error grows with the time.
             if track.velocity is not None:
-                preds.append(shift_mask(track.shape, *(track.velocity * (self._frame - track.shape_frame))))
+                dt = self._frame - track.shape_frame
+                preds.append((shift_mask(track.shape, *(track.velocity * dt)), min(r + dt - 1, 3 * r)))
         return preds
 
-    def _affinity(self, dets: Detections, groups: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
-        n, m = len(self._tracks), len(dets)
+    def _affinity(self, index: DetectionIndex, groups: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+        n, m = len(self._tracks), len(index)
         if n == 0 or m == 0:
             return np.zeros((n, m))
-        flow_preds, motion_preds, owner = [], [], []
+        flow_preds, motion_preds, radii, owner = [], [], [], []
         for i, track in enumerate(self._tracks):
-            flow_pred, *motion = self._predictions(track)
+            (flow_pred, _), *motion = self._predictions(track)
             flow_preds.append(flow_pred)
-            motion_preds.extend(motion)
-            owner.extend([i] * len(motion))
+            for pred, radius in motion:
+                motion_preds.append(pred)
+                radii.append(radius)
+                owner.append(i)
         # The flow cue is scored on non-occluded pixels (the paper's rule); shifted shapes on all.
-        aff = occlusion_aware_iou(np.stack(flow_preds), dets.masks, valid)
+        aff = index.iou(np.stack(flow_preds), valid)
         if motion_preds:
-            motion_aff = aligned_iou(np.stack(motion_preds), dets.masks, self.config.align_radius)
+            motion_aff = index.aligned_iou(np.stack(motion_preds), radii)
             np.maximum.at(aff, np.array(owner), motion_aff)
         same_class = np.array([tr.group for tr in self._tracks])[:, None] == groups[None, :]
         if self.config.motion:
-            aff = np.maximum(aff, self._shape_affinity(dets, same_class))
+            aff = np.maximum(aff, self._shape_affinity(index, same_class))
         return np.where(same_class, aff, 0.0)
 
-    def _shape_affinity(self, dets: Detections, same_class: np.ndarray) -> np.ndarray:
+    def _shape_affinity(self, index: DetectionIndex, same_class: np.ndarray) -> np.ndarray:
         """The shape cue: the track's shape moved onto each nearby detection (centroids aligned),
         its IoU there damped by how far the detection is from where the track was expected.
 
@@ -279,7 +273,7 @@ class MaskTracker:
         """
         n, m = same_class.shape
         out = np.zeros((n, m))
-        det_c = np.array([_centroid(d) for d in dets.masks])
+        det_c = np.array([_centroid(d) for d in index.masks])
         for i, track in enumerate(self._tracks):
             box = bbox(track.shape)
             if box is None:
@@ -294,7 +288,7 @@ class MaskTracker:
                 if d > 3 * sigma:
                     continue
                 moved = shift_mask(track.shape, *(det_c[j] - c_shape))
-                iou = aligned_iou(moved[None], dets.masks, 1)[0, j]
+                iou = index.aligned_iou(moved[None], 1, columns=[j])[0, j]
                 out[i, j] = iou * np.exp(-0.5 * (d / sigma) ** 2)
         return out
 
@@ -311,32 +305,25 @@ class MaskTracker:
         keep = admissible[rows, cols]
         return rows[keep].tolist(), cols[keep].tolist()
 
-    def _observe(self, track: _Track, dets: Detections, di: int, t: int, flow_back: np.ndarray | None) -> None:
+    def _observe(self, track: _Track, dets: Detections, index: DetectionIndex, di: int, t: int) -> None:
         mask = dets.masks[di]
-        a = self.config.velocity_smoothing
-        # A partial view (occluded by a neighbour, cut by the image border, or much smaller than
-        # the track's shape) would bias the velocity through its centroid and the next prediction
-        # through its shape: it updates the velocity from the flow inside it instead.
-        area, shape_area = mask.sum(), track.shape.sum()
-        whole = area >= shape_area or (
-            area >= self.config.whole_fraction * shape_area and not _touches_others(mask, dets.masks, di)
-        )
+        # A partial view (occluded by a neighbour, or much smaller than the track's shape) would
+        # bias the velocity through its centroid and the next prediction through its shape: it
+        # updates neither. A 1-px boundary error changes a thin object's area by a fifth, hence the
+        # loose area test for views that touch nothing.
+        area, shape_area = np.count_nonzero(mask), np.count_nonzero(track.shape)
+        touching = index.touches_others(di)
+        whole = area >= (self.config.whole_fraction if touching else self.config.noise_fraction) * shape_area
         if whole:
             v_new = (_centroid(mask) - _centroid(track.shape)) / (t - track.shape_frame)
+            a = self.config.velocity_smoothing
+            track.velocity = v_new if track.velocity is None or not track.confirmed else a * v_new + (1 - a) * track.velocity
             track.shape, track.shape_frame = mask, t
             track.confirmed += 1
-        elif flow_back is not None:
-            v_new = -np.median(flow_back[mask], axis=0).astype(np.float64)
-        else:
-            v_new = track.velocity
-        if v_new is not None:
-            track.velocity = v_new if track.velocity is None else a * v_new + (1 - a) * track.velocity
         track.mask = mask
         track.carried = mask
         track.last_frame = t
         track.observations[t] = (mask, int(dets.category_ids[di]), float(dets.scores[di]))
-        track.whole[t] = whole
-        track.velocities[t] = track.velocity
 
     def finish(self) -> list[TrackedInstances]:
         """The tracked sequence: one :class:`TrackedInstances` per frame given to :meth:`update`."""
@@ -352,16 +339,8 @@ class MaskTracker:
             if self.config.fill_gaps:
                 for t, mask in _interpolate_gaps(track):
                     per_frame[t].append((track, mask, False))
-        if self.config.extend:
-            observed = [np.zeros((h, w), bool) for _ in range(n_frames)]
-            for track in tracks:
-                for t, (mask, _, _) in track.observations.items():
-                    observed[t] |= mask
-            for track in tracks:
-                for t, mask in _extensions(track, observed, self.config.max_lost, self.config.extend_min_area):
-                    per_frame[t].append((track, mask, False))
 
-        # Observed masks take their pixels first; interpolated and extended ones fill what is left.
+        # Observed masks take their pixels first; interpolated ones fill what is left.
         frames_masks: list[list[tuple[_Track, np.ndarray]]] = []
         for items in per_frame:
             if not items:
@@ -410,38 +389,6 @@ def _track_category(track: _Track) -> int:
     for _, cat, score in track.observations.values():
         totals[cat] = totals.get(cat, 0.0) + score
     return max(sorted(totals), key=lambda c: totals[c])
-
-
-def _extensions(
-    track: _Track, observed: list[np.ndarray], max_frames: int, min_area: int
-) -> Iterator[tuple[int, np.ndarray]]:
-    """Masks for the frames just before a track's first and after its last observation, where the
-    object was there but too hidden to be detected (entering or leaving the image, going behind or
-    coming out from another object).
-
-    The first (last) observed mask is moved back (on) at the track's velocity; the part of it still
-    in the image and not covered by other objects' observed masks is written while it is at least
-    ``min_area`` pixels. Extension stops as soon as the moved mask would be about as visible as the
-    observed one: the detector's silence is then evidence that the object was not there.
-    """
-    frames = sorted(track.observations)
-    early = [track.velocities[t] for t in frames[:4] if track.velocities[t] is not None]
-    ends = ((frames[0], -1, early[-1] if early else None), (frames[-1], 1, track.velocities[frames[-1]]))
-    n_frames = len(observed)
-    for edge, step, velocity in ends:
-        if velocity is None:
-            continue
-        mask = track.observations[edge][0]
-        full = np.count_nonzero(mask)
-        for k in range(1, max_frames + 1):
-            t = edge + step * k
-            if not 0 <= t < n_frames:
-                break
-            visible = shift_mask(mask, *(velocity * (t - edge))) & ~observed[t]
-            area = np.count_nonzero(visible)
-            if area < min_area or area > 0.9 * full:
-                break
-            yield t, visible
 
 
 def _interpolate_gaps(track: _Track) -> Iterator[tuple[int, np.ndarray]]:

@@ -13,26 +13,21 @@ by sorted name only, loads ``cam.txt`` with ``np.genfromtxt(...).reshape(3, 3)``
 ``.npy`` channels by area keeping channel 0 first, which is right only when channel 0 is the
 empty (smallest) channel: hence the empty channel 0 here.
 
-Every writer creates the parent folders and writes atomically (a temporary file in the same
-folder, then ``os.replace``), so a killed job never leaves a truncated file under the final name.
+Every writer creates the parent folders and writes atomically (:mod:`vis_annotate.writers.atomic`),
+so a killed job never leaves a truncated file under the final name.
 """
 
 from __future__ import annotations
 
-import contextlib
-import os
-import uuid
-from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from vis_annotate.instances import TrackedInstances
+from vis_annotate.writers.atomic import atomic_path, write_bytes
 
 __all__ = [
-    "atomic_path",
-    "write_bytes",
     "write_image",
     "write_cam",
     "segmentation_stack",
@@ -40,34 +35,6 @@ __all__ = [
     "write_flow",
     "read_flow",
 ]
-
-
-@contextlib.contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path next to ``path``; on success move it onto ``path``.
-
-    The temporary name is hidden and ends in ``.tmp``, so a file left by a killed job never
-    matches the loader's ``*.jpg`` / ``*.npy`` / ``*.flo`` globs; it is unique per process and
-    call, so parallel jobs never share one. On an exception the temporary file is removed and
-    ``path`` is left as it was.
-
-    Args:
-        path: the final file; its parent folders are created.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (parent folders created)."""
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
 
 
 def write_image(path: str | Path, rgb: np.ndarray, quality: int = 95) -> None:

@@ -15,7 +15,7 @@ import numpy as np
 
 from vis_annotate.classes import DEFAULT_CLASS_MAP, mots_class_id
 from vis_annotate.instances import TrackedInstances
-from vis_annotate.writers.instadm import write_bytes
+from vis_annotate.writers.atomic import write_bytes
 from vis_annotate.writers.mots import object_id
 
 __all__ = ["instance_map", "write_instance_map", "read_instance_map"]

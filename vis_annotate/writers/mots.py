@@ -15,6 +15,7 @@ import numpy as np
 from vis_annotate import rle
 from vis_annotate.classes import DEFAULT_CLASS_MAP, mots_class_id
 from vis_annotate.instances import TrackedInstances
+from vis_annotate.writers.atomic import atomic_path
 
 __all__ = ["MotsObject", "object_id", "mots_lines", "write_mots", "read_mots"]
 
@@ -47,14 +48,10 @@ def write_mots(
     class_map: Mapping[int, int] = DEFAULT_CLASS_MAP,
 ) -> None:
     """Write one sequence's KITTI-MOTS txt (an empty file when there are no objects)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w") as f:
+    with atomic_path(path) as tmp, open(tmp, "w") as f:
         for t, instances in enumerate(frames):
             for line in mots_lines(t, instances, class_map):
                 f.write(line + "\n")
-    tmp.replace(path)
 
 
 class MotsObject:

@@ -24,7 +24,7 @@ import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-from vis_annotate.writers.instadm import write_bytes
+from vis_annotate.writers.atomic import write_bytes
 
 __all__ = ["split_group", "split_sequences", "write_split", "read_split"]
 

@@ -32,7 +32,7 @@ from pycocotools import mask as mask_utils
 from vis_annotate import rle
 from vis_annotate.classes import COCO_NAMES
 from vis_annotate.instances import TrackedInstances
-from vis_annotate.writers.instadm import write_bytes
+from vis_annotate.writers.atomic import write_bytes
 
 __all__ = ["ytvis_sequence", "merge_ytvis", "video_ids", "ytvis_results", "write_json", "read_json"]
 
