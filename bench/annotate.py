@@ -72,11 +72,19 @@ def main() -> None:
         generate(data, preset="noisy", sequences=args.sequences, frames=args.frames, height=256, width=832, seed=5)
     frames = args.sequences * args.frames
     cpu = platform.processor() or platform.machine()
-    print(f"{args.sequences} sequences x {args.frames} frames at 832x256, {os.cpu_count()} CPUs ({cpu}), "
-          f"OpenCV threads {cv2.getNumThreads()}")
+    print(
+        f"{args.sequences} sequences x {args.frames} frames at 832x256, {os.cpu_count()} CPUs ({cpu}), "
+        f"OpenCV threads {cv2.getNumThreads()}"
+    )
     print()
-    header = ["DIS preset", "flow alone fps", "run fps (1 job)", f"run fps ({args.jobs} jobs)",
-              "run/flow (1 job)", f"run/flow ({args.jobs} jobs)"]
+    header = [
+        "DIS preset",
+        "flow alone fps",
+        "run fps (1 job)",
+        f"run fps ({args.jobs} jobs)",
+        "run/flow (1 job)",
+        f"run/flow ({args.jobs} jobs)",
+    ]
     rows, stage_rows = [], []
     for preset in args.presets:
         flow_s, pairs = flow_alone(data / "input", preset)
@@ -84,14 +92,33 @@ def main() -> None:
         parallel, _ = whole_run(data, work / f"out-{preset}-{args.jobs}", preset, args.jobs)
         # Flow alone per frame pair; the run handles one more frame than pairs per sequence.
         flow_per_frame = flow_s / pairs
-        rows.append([preset, 1 / flow_per_frame, frames / serial, frames / parallel,
-                     serial / (flow_per_frame * frames), parallel / (flow_per_frame * frames)])
-        stage_rows.append([preset] + [frames / stages[k] if stages.get(k) else float("inf")
-                                      for k in ("read", "segment", "flow", "occlusion", "track", "write")])
+        rows.append(
+            [
+                preset,
+                1 / flow_per_frame,
+                frames / serial,
+                frames / parallel,
+                serial / (flow_per_frame * frames),
+                parallel / (flow_per_frame * frames),
+            ]
+        )
+        stage_rows.append(
+            [preset]
+            + [
+                frames / stages[k] if stages.get(k) else float("inf")
+                for k in ("read", "segment", "flow", "occlusion", "track", "write")
+            ]
+        )
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     for r in rows:
-        print(f"| {r[0]} | " + " | ".join(f"{v:.1f}" for v in r[1:4]) + " | " + " | ".join(f"{v:.2f}x" for v in r[4:]) + " |")
+        print(
+            f"| {r[0]} | "
+            + " | ".join(f"{v:.1f}" for v in r[1:4])
+            + " | "
+            + " | ".join(f"{v:.2f}x" for v in r[4:])
+            + " |"
+        )
     print()
     stage_header = ["DIS preset", "read", "segment (import)", "flow (fwd+bwd)", "occlusion", "track", "write"]
     print("Frames per second of each stage (serial run):")

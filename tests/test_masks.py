@@ -61,7 +61,9 @@ def test_aligned_iou_recovers_small_offsets_within_the_radius():
 
 
 def test_touching_detections_and_border():
-    index = DetectionIndex(np.stack([rect(5, 10, 5, 10), rect(5, 10, 11, 15), rect(20, 25, 30, 40), rect(20, 25, 5, 8)]))
+    index = DetectionIndex(
+        np.stack([rect(5, 10, 5, 10), rect(5, 10, 11, 15), rect(20, 25, 30, 40), rect(20, 25, 5, 8)])
+    )
     assert index.touches_others(0) and index.touches_others(1)  # 1-px gap
     assert index.touches_others(2)  # right border
     assert not index.touches_others(3)

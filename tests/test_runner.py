@@ -16,7 +16,7 @@ from click.testing import CliRunner
 from vis_annotate.cli import main
 from vis_annotate.config import resolve_config
 from vis_annotate.evaluate import evaluate_mots
-from vis_annotate.runner import STATE, merge, parse_shard, run, status
+from vis_annotate.runner import STATE, parse_shard, run, status
 from vis_annotate.synth import generate
 from vis_annotate.writers.mots import read_mots
 

@@ -74,7 +74,10 @@ def test_frames_absent_from_the_file_have_no_detections(tmp_path):
         ("{not json", "not valid JSON"),
         ('{"images": []}', "'images' and 'annotations'"),
         ('{"images": [{"id": 1}], "annotations": []}', "no 'file_name'"),
-        ('{"images": [], "annotations": [{"id": 5, "image_id": 3, "category_id": 1, "segmentation": []}]}', "unknown image_id 3"),
+        (
+            '{"images": [], "annotations": [{"id": 5, "image_id": 3, "category_id": 1, "segmentation": []}]}',
+            "unknown image_id 3",
+        ),
         ('{"images": [], "annotations": [{"id": 5}]}', "lacks image_id"),
     ],
 )

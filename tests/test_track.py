@@ -4,19 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from scenes import Box, Scene, id_of
+
 from vis_annotate.instances import Detections
 from vis_annotate.track import MaskTracker, TrackerConfig, canonical_order, track_sequence
 
 PERSON, CAR = 1, 3
 
 
-def run(scene: Scene, config: TrackerConfig = TrackerConfig(), drop: dict[int, set[int]] | None = None, flows=None):
+def run(scene: Scene, config: TrackerConfig | None = None, drop: dict[int, set[int]] | None = None, flows=None):
     drop = drop or {}
     dets = [scene.detections(t, drop.get(t, set())) for t in range(scene.frames)]
     flows = flows if flows is not None else [scene.flows(t) for t in range(scene.frames - 1)]
-    return track_sequence(dets, flows, config)
+    return track_sequence(dets, flows, config or TrackerConfig())
 
 
 def gt_ids(scene: Scene, tracked, box: int, min_iou: float = 0.5) -> list[int | None]:
@@ -190,7 +190,11 @@ def test_output_masks_never_overlap_and_ids_unique():
     import cv2
 
     grown = [
-        Detections(np.stack([cv2.dilate(mk.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) for mk in d.masks]), d.category_ids, d.scores)
+        Detections(
+            np.stack([cv2.dilate(mk.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) for mk in d.masks]),
+            d.category_ids,
+            d.scores,
+        )
         for d in dets
     ]
     tracked = track_sequence(grown, [scene.flows(t) for t in range(scene.frames - 1)])
@@ -204,7 +208,9 @@ def test_duplicate_detections_are_suppressed():
     dets = []
     for t in range(5):
         d = scene.detections(t)
-        dets.append(Detections(np.concatenate([d.masks, d.masks]), np.array([CAR, 8]), np.array([0.9, 0.6], np.float32)))
+        dets.append(
+            Detections(np.concatenate([d.masks, d.masks]), np.array([CAR, 8]), np.array([0.9, 0.6], np.float32))
+        )
     tracked = track_sequence(dets, [scene.flows(t) for t in range(4)])
     assert all(len(f) == 1 for f in tracked)
     assert all(int(f.category_ids[0]) == CAR for f in tracked)
@@ -215,7 +221,9 @@ def test_isolated_false_detection_is_dropped():
     dets = [scene.detections(t) for t in range(8)]
     blob = np.zeros((1, scene.height, scene.width), bool)
     blob[0, 50:56, 80:86] = True
-    dets[4] = Detections(np.concatenate([dets[4].masks, blob]), np.array([CAR, PERSON]), np.array([0.9, 0.5], np.float32))
+    dets[4] = Detections(
+        np.concatenate([dets[4].masks, blob]), np.array([CAR, PERSON]), np.array([0.9, 0.5], np.float32)
+    )
     tracked = track_sequence(dets, [scene.flows(t) for t in range(7)])
     assert len(tracked[4]) == 1
 

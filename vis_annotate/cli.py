@@ -35,24 +35,40 @@ class UserError(click.ClickException):
 def _run_options(f):
     """Options shared by ``run``, ``status`` and ``merge`` (they must agree to find the same run)."""
     options = [
-        click.option("--dataset", default="folder", show_default=True, help="preset in pipelines/ (see `vis-annotate presets`)"),
-        click.option("--input", "input_", required=True, type=click.Path(file_okay=False), help="input folder of sequences"),
+        click.option(
+            "--dataset", default="folder", show_default=True, help="preset in pipelines/ (see `vis-annotate presets`)"
+        ),
+        click.option(
+            "--input", "input_", required=True, type=click.Path(file_okay=False), help="input folder of sequences"
+        ),
         click.option("--output", required=True, type=click.Path(file_okay=False), help="output dataset folder"),
-        click.option("--detections", type=click.Path(dir_okay=False), help="COCO JSON of detections (segmenter coco-json)"),
+        click.option(
+            "--detections", type=click.Path(dir_okay=False), help="COCO JSON of detections (segmenter coco-json)"
+        ),
         click.option("--segmenter", type=click.Choice(["coco-json", "maskrcnn"]), help="[preset] instance segmenter"),
         click.option("--segmenter-weights", type=click.Path(dir_okay=False), help="Mask R-CNN state_dict file"),
         click.option("--min-score", type=float, help="[preset: 0.5] drop detections scored below"),
         click.option("--height", type=int, help="resize frames to this height (with --width); intrinsics follow"),
         click.option("--width", type=int, help="resize frames to this width (with --height)"),
         click.option("--flow", type=click.Choice(["dis", "raft"]), help="[preset] optical flow"),
-        click.option("--dis-preset", type=click.Choice(["ultrafast", "fast", "medium"]), help="[preset: medium] DIS speed/quality"),
+        click.option(
+            "--dis-preset",
+            type=click.Choice(["ultrafast", "fast", "medium"]),
+            help="[preset: medium] DIS speed/quality",
+        ),
         click.option("--raft-weights", type=click.Path(dir_okay=False), help="RAFT state_dict file"),
         click.option("--raft-iters", type=int, help="[preset: 12] RAFT refinement iterations"),
-        click.option("--occlusion", type=click.Choice(["instadm", "unflow"]), help="[preset: instadm] forward-backward rule"),
+        click.option(
+            "--occlusion", type=click.Choice(["instadm", "unflow"]), help="[preset: instadm] forward-backward rule"
+        ),
         click.option("--tau", type=float, help="[preset: 0.5] IoU above which instances link"),
         click.option("--max-lost", type=int, help="[preset: 5] frames a track may be unmatched and still re-link"),
         click.option("--min-hits", type=int, help="[preset: 2] drop tracks matched in fewer frames"),
-        click.option("--motion/--no-motion", default=None, help="[default: on] median-flow and velocity cues besides the flow warp"),
+        click.option(
+            "--motion/--no-motion",
+            default=None,
+            help="[default: on] median-flow and velocity cues besides the flow warp",
+        ),
         click.option("--val-fraction", type=float, help="[preset: 0.1] share of drives in val.txt"),
     ]
     for option in reversed(options):
@@ -75,7 +91,9 @@ def _config(dataset, input_, output, **kw):
 def main(verbose: bool) -> None:
     """Turn videos into video instance segmentation datasets (KITTI-VIS / Cityscapes-VIS for
     Insta-DM, KITTI-MOTS, YouTube-VIS)."""
-    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
+    )
 
 
 @main.command(epilog=EXAMPLES)
@@ -100,7 +118,9 @@ def run(jobs, shard, force, fail_fast, dry_run, **kw) -> None:
             for name in done:
                 click.echo(f"  skip     {name}")
             return
-        summary = runner.run(cfg, shard=shard_, jobs=jobs, force=force, fail_fast=fail_fast, progress=sys.stderr.isatty())
+        summary = runner.run(
+            cfg, shard=shard_, jobs=jobs, force=force, fail_fast=fail_fast, progress=sys.stderr.isatty()
+        )
     except (ValueError, FileNotFoundError) as e:
         raise UserError(str(e)) from None
     click.echo(
@@ -125,7 +145,10 @@ def status(**kw) -> None:
     except (ValueError, FileNotFoundError) as e:
         raise UserError(str(e)) from None
     for state, names in states.items():
-        click.echo(f"{state}: {len(names)}" + (f"  ({', '.join(names[:10])}{' ...' if len(names) > 10 else ''})" if names else ""))
+        click.echo(
+            f"{state}: {len(names)}"
+            + (f"  ({', '.join(names[:10])}{' ...' if len(names) > 10 else ''})" if names else "")
+        )
 
 
 @main.command(epilog=EXAMPLES)
@@ -145,8 +168,20 @@ def merge(**kw) -> None:
 
 
 @main.command(epilog=EXAMPLES)
-@click.option("--gt", "gt_dir", required=True, type=click.Path(exists=True, file_okay=False), help="folder of <seq>.txt KITTI-MOTS ground truth")
-@click.option("--results", "results_dir", required=True, type=click.Path(exists=True, file_okay=False), help="folder of <seq>.txt KITTI-MOTS results (OUT/mots)")
+@click.option(
+    "--gt",
+    "gt_dir",
+    required=True,
+    type=click.Path(exists=True, file_okay=False),
+    help="folder of <seq>.txt KITTI-MOTS ground truth",
+)
+@click.option(
+    "--results",
+    "results_dir",
+    required=True,
+    type=click.Path(exists=True, file_okay=False),
+    help="folder of <seq>.txt KITTI-MOTS results (OUT/mots)",
+)
 @click.option("--json", "as_json", is_flag=True, help="print the scores as JSON")
 def evaluate(gt_dir, results_dir, as_json) -> None:
     """Score KITTI-MOTS tracks with TrackEval: HOTA, DetA, AssA, IDF1, IDSW, sMOTSA."""
@@ -190,7 +225,9 @@ def demo(out, preset, jobs) -> None:
 
     root = Path(out)
     generate(root / "synth", preset=preset)
-    cfg = _config("synthetic", root / "synth" / "input", root / "dataset", detections=str(root / "synth" / "detections.json"))
+    cfg = _config(
+        "synthetic", root / "synth" / "input", root / "dataset", detections=str(root / "synth" / "detections.json")
+    )
     summary = runner.run(cfg, jobs=jobs, force=True, progress=sys.stderr.isatty())
     if summary.failed:
         raise UserError(f"sequences failed: {summary.failed} (see {root / 'dataset' / runner.STATE})")

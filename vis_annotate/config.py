@@ -83,12 +83,26 @@ class RunConfig:
         return hashlib.sha1(json.dumps(chosen, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
     # What each stage's output depends on; a cached stage is reused when its digest matches.
-    FLOW_KEYS = ("input", "height", "width", "flow", "dis_preset", "raft_model", "raft_weights", "raft_weights_name", "raft_iters")
+    FLOW_KEYS = (
+        "input",
+        "height",
+        "width",
+        "flow",
+        "dis_preset",
+        "raft_model",
+        "raft_weights",
+        "raft_weights_name",
+        "raft_iters",
+    )
 
 
 def preset_names() -> list[str]:
     """Names of the presets shipped in ``pipelines/``."""
-    return sorted(p.name.removesuffix(".toml") for p in resources.files("vis_annotate.pipelines").iterdir() if p.name.endswith(".toml"))
+    return sorted(
+        p.name.removesuffix(".toml")
+        for p in resources.files("vis_annotate.pipelines").iterdir()
+        if p.name.endswith(".toml")
+    )
 
 
 def _preset_file(name: str):

@@ -222,6 +222,8 @@ def warp_masks(masks: np.ndarray, flow_back: np.ndarray) -> np.ndarray:
         y0, y1 = max(rows[0] - reach, 0), min(rows[-1] + 1 + reach, h)
         x0, x1 = max(cols[0] - reach, 0), min(cols[-1] + 1 + reach, w)
         win = (slice(y0, y1), slice(x0, x1))
-        warped = cv2.remap(m.astype(np.float32), mx[win], my[win], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        warped = cv2.remap(
+            m.astype(np.float32), mx[win], my[win], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+        )
         out[i][win] = warped > 0.5
     return out

@@ -41,9 +41,7 @@ class Detections:
 
     @classmethod
     def empty(cls, height: int, width: int) -> Detections:
-        return cls(
-            np.zeros((0, height, width), bool), np.zeros(0, np.int64), np.zeros(0, np.float32)
-        )
+        return cls(np.zeros((0, height, width), bool), np.zeros(0, np.int64), np.zeros(0, np.float32))
 
     def __len__(self) -> int:
         return self.masks.shape[0]

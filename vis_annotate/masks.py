@@ -47,13 +47,10 @@ def _pairs(boxes_a: list, boxes_b: list):
                 yield i, j, (slice(y0, y1), slice(x0, x1))
 
 
-def _intersections(a: np.ndarray, b: np.ndarray, boxes_a: list | None = None, boxes_b: list | None = None) -> np.ndarray:
-    """``[N, M]`` pixel counts of ``a[i] & b[j]``, computed on overlapping boxes only (boxes that
-    contain the masks may be given)."""
+def _intersections(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``[N, M]`` pixel counts of ``a[i] & b[j]``, computed on overlapping boxes only."""
     inter = np.zeros((len(a), len(b)))
-    boxes_a = boxes_a if boxes_a is not None else [bbox(m) for m in a]
-    boxes_b = boxes_b if boxes_b is not None else [bbox(m) for m in b]
-    for i, j, win in _pairs(boxes_a, boxes_b):
+    for i, j, win in _pairs([bbox(m) for m in a], [bbox(m) for m in b]):
         inter[i, j] = np.count_nonzero(a[i][win] & b[j][win])
     return inter
 
@@ -120,35 +117,72 @@ class DetectionIndex:
         around = self.owner[win][grown]
         return bool(((around >= 0) & (around != j)).any())
 
-    def iou(self, pred: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
-        """``[N, M]`` occlusion-aware IoU of ``[N, H, W]`` predictions, counted on ``valid`` pixels."""
+    def iou(self, pred: Sequence[np.ndarray], valid: np.ndarray | None = None) -> np.ndarray:
+        """``[N, M]`` occlusion-aware IoU of ``N`` predictions ``[H, W]``, counted on ``valid`` pixels."""
         n, m = len(pred), len(self.masks)
+        out = np.zeros((n, m))
         if n == 0 or m == 0:
-            return np.zeros((n, m))
-        pred_boxes = [bbox(p) for p in pred]
-        outside = np.zeros(n)
-        for i, (p, box) in enumerate(zip(pred, pred_boxes)):
-            if box is not None:
-                win = (slice(box[0], box[1]), slice(box[2], box[3]))
-                keep = self.free[win] if valid is None else self.free[win] & valid[win]
-                outside[i] = np.count_nonzero(p[win] & keep)
-        if valid is None:
-            inter = _intersections(pred, self.masks, pred_boxes, self.boxes)
-            det_area = self.areas
-        else:
-            dets = self.masks & valid
-            inter = _intersections(pred & valid, dets, pred_boxes, self.boxes)
-            det_area = areas(dets)
-        denom = outside[:, None] + det_area[None, :]
-        return np.where(denom > 0, inter / np.maximum(denom, 1), 0.0)
+            return out
+        free = self.free if valid is None else self.free & valid
+        det_area = self.areas if valid is None else areas(self.masks & valid)
+        for i, p in enumerate(pred):
+            box = bbox(p)
+            if box is None:
+                continue
+            win = (slice(box[0], box[1]), slice(box[2], box[3]))
+            outside = np.count_nonzero(p[win] & free[win])
+            for _, j, both in _pairs([box], self.boxes):
+                hit = p[both] & self.masks[j][both]
+                if valid is not None:
+                    hit &= valid[both]
+                inter = np.count_nonzero(hit)
+                if inter:
+                    out[i, j] = inter / (outside + det_area[j])
+        return out
 
-    def aligned_iou(self, pred: np.ndarray, radius: int | Sequence[int], columns: Sequence[int] | None = None) -> np.ndarray:
+    def _shifted_iou(self, crop: np.ndarray, box: tuple[int, int, int, int], j: int, dy: int, dx: int) -> float:
+        """IoU with detection ``j`` of the prediction ``crop`` (its box ``box``) moved by (dx, dy)."""
+        h, w = self.owner.shape
+        y0, y1, x0, x1 = box
+        ty0, ty1, tx0, tx1 = max(y0 + dy, 0), min(y1 + dy, h), max(x0 + dx, 0), min(x1 + dx, w)
+        if ty0 >= ty1 or tx0 >= tx1:
+            return 0.0
+        sub = crop[ty0 - y0 - dy : ty1 - y0 - dy, tx0 - x0 - dx : tx1 - x0 - dx]
+        win = (slice(ty0, ty1), slice(tx0, tx1))
+        inter = np.count_nonzero(sub & self.masks[j][win])
+        if not inter:
+            return 0.0
+        return inter / (np.count_nonzero(sub & self.free[win]) + self.areas[j])
+
+    def _best_shift(self, crop: np.ndarray, box: tuple[int, int, int, int], j: int, radius: int) -> float:
+        """The best :meth:`_shifted_iou` within ``radius``, found by hill-climbing from no shift over
+        the 8-neighbourhood (IoU is unimodal in the shift for the compact shapes we move)."""
+        pos, best = (0, 0), self._shifted_iou(crop, box, j, 0, 0)
+        seen = {pos}
+        while True:
+            step = None
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    cand = (pos[0] + dy, pos[1] + dx)
+                    if cand in seen or max(abs(cand[0]), abs(cand[1])) > radius:
+                        continue
+                    seen.add(cand)
+                    value = self._shifted_iou(crop, box, j, *cand)
+                    if value > best:
+                        best, step = value, cand
+            if step is None:
+                return best
+            pos = step
+
+    def aligned_iou(
+        self, pred: Sequence[np.ndarray], radius: int | Sequence[int], columns: Sequence[int] | None = None
+    ) -> np.ndarray:
         """``[N, M]`` occlusion-aware IoU, each prediction moved by the integer shift within
         ``radius`` pixels (in x and y) that fits each detection best: a predicted position is
         uncertain by a pixel or two, which decides the IoU of thin objects.
 
         Args:
-            pred: ``[N, H, W]`` bool predictions.
+            pred: ``N`` bool predictions ``[H, W]``.
             radius: largest shift tried, pixels: one for all predictions, or ``[N]``.
             columns: the detections to score (default all); the others stay 0.
         """
@@ -156,7 +190,6 @@ class DetectionIndex:
         out = np.zeros((n, m))
         if n == 0 or m == 0:
             return out
-        h, w = self.owner.shape
         wanted = set(range(m) if columns is None else columns)
         radii = [radius] * n if isinstance(radius, int) else list(radius)
         for i, (p, radius) in enumerate(zip(pred, radii)):
@@ -167,39 +200,8 @@ class DetectionIndex:
             crop = p[y0:y1, x0:x1]
             grown = (y0 - radius, y1 + radius, x0 - radius, x1 + radius)
             for _, j, _ in _pairs([grown], self.boxes):
-                if j not in wanted:
-                    continue
-
-                def score(dy: int, dx: int) -> float:
-                    # The crop shifted by (dx, dy), clipped to the image.
-                    ty0, ty1, tx0, tx1 = max(y0 + dy, 0), min(y1 + dy, h), max(x0 + dx, 0), min(x1 + dx, w)
-                    if ty0 >= ty1 or tx0 >= tx1:
-                        return 0.0
-                    sub = crop[ty0 - y0 - dy : ty1 - y0 - dy, tx0 - x0 - dx : tx1 - x0 - dx]
-                    win = (slice(ty0, ty1), slice(tx0, tx1))
-                    inter = np.count_nonzero(sub & self.masks[j][win])
-                    if not inter:
-                        return 0.0
-                    return inter / (np.count_nonzero(sub & self.free[win]) + self.areas[j])
-
-                # Hill-climb from no shift over the 8-neighbourhood, within the radius.
-                pos, best = (0, 0), score(0, 0)
-                seen = {pos}
-                while True:
-                    step = None
-                    for dy in (-1, 0, 1):
-                        for dx in (-1, 0, 1):
-                            cand = (pos[0] + dy, pos[1] + dx)
-                            if cand in seen or max(abs(cand[0]), abs(cand[1])) > radius:
-                                continue
-                            seen.add(cand)
-                            value = score(*cand)
-                            if value > best:
-                                best, step = value, cand
-                    if step is None:
-                        break
-                    pos = step
-                out[i, j] = best
+                if j in wanted:
+                    out[i, j] = self._best_shift(crop, box, j, radius)
         return out
 
 

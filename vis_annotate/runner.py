@@ -19,10 +19,12 @@ import json
 import logging
 import os
 import platform
+import threading
 import time
 import traceback
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,7 +34,7 @@ from vis_annotate import __version__
 from vis_annotate.classes import MOTS_CLASS_NAMES
 from vis_annotate.config import RunConfig
 from vis_annotate.flow import FlowMethod, build_flow
-from vis_annotate.instances import Detections
+from vis_annotate.instances import Detections, TrackedInstances
 from vis_annotate.occlusion import non_occluded
 from vis_annotate.sources import Sequence, build_source
 from vis_annotate.track import MaskTracker, TrackerConfig
@@ -197,8 +199,62 @@ def _build_flow(cfg: RunConfig) -> FlowMethod:
     if cfg.flow == "dis":
         return build_flow("dis", preset=cfg.dis_preset)
     return build_flow(
-        cfg.flow, weights=cfg.raft_weights, model=cfg.raft_model, weights_name=cfg.raft_weights_name, iters=cfg.raft_iters
+        cfg.flow,
+        weights=cfg.raft_weights,
+        model=cfg.raft_model,
+        weights_name=cfg.raft_weights_name,
+        iters=cfg.raft_iters,
     )
+
+
+class _Timer:
+    """Seconds spent per stage (thread-safe: stages may run on the writer thread)."""
+
+    def __init__(self) -> None:
+        self.seconds: Counter[str] = Counter()
+        self._lock = threading.Lock()
+
+    def __call__(self, stage: str, fn: Callable, *args):
+        t0 = time.perf_counter()
+        result = fn(*args)
+        with self._lock:
+            self.seconds[stage] += time.perf_counter() - t0
+        return result
+
+
+class _BackgroundWriter:
+    """File writes on a thread, overlapping the next frame's computation (encoding and file I/O
+    release the GIL). At most ``max_pending`` writes wait, which bounds the memory they hold; the
+    first failure is raised by :meth:`submit` or :meth:`close`."""
+
+    def __init__(self, timer: _Timer, max_pending: int = 16) -> None:
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vis-annotate-write")
+        self._pending: deque[Future] = deque()
+        self._timer = timer
+        self._max_pending = max_pending
+
+    def submit(self, fn: Callable, *args) -> None:
+        self._pending.append(self._pool.submit(self._timer, "write", fn, *args))
+        while len(self._pending) > self._max_pending:
+            self._pending.popleft().result()
+
+    def close(self) -> None:
+        try:
+            while self._pending:
+                self._pending.popleft().result()
+        finally:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _read_flows(f_path: Path, b_path: Path) -> tuple[np.ndarray, np.ndarray]:
+    return read_flow(f_path), read_flow(b_path)
+
+
+def _tracker(cfg: RunConfig) -> MaskTracker:
+    config = TrackerConfig(
+        tau=cfg.tau, max_lost=cfg.max_lost, min_hits=cfg.min_hits, motion=cfg.motion, align_radius=cfg.align_radius
+    )
+    return MaskTracker(config, cfg.class_map)
 
 
 def annotate_sequence(cfg: RunConfig, name: str) -> dict:
@@ -207,10 +263,8 @@ def annotate_sequence(cfg: RunConfig, name: str) -> dict:
     state = _state(out, name)
     state.mkdir(parents=True, exist_ok=True)
     (state / "done.json").unlink(missing_ok=True)
-    source = build_source(cfg.reader, cfg.input, height=cfg.height, width=cfg.width)
-    seq = source.sequence(name)
+    seq = build_source(cfg.reader, cfg.input, height=cfg.height, width=cfg.width).sequence(name)
     stems = seq.stems
-    n = len(seq)
     K, guessed = seq.intrinsics()
     if guessed:
         log.warning("%s has no cam.txt: intrinsics guessed (focal length = image width)", name)
@@ -220,89 +274,81 @@ def annotate_sequence(cfg: RunConfig, name: str) -> dict:
     flow_cached = flow_marker.is_file() and json.loads(flow_marker.read_text()).get("flow") == flow_digest
     detect = _segmenter(cfg)
     flow_method = None if flow_cached else _flow(cfg)
-    tracker = MaskTracker(
-        TrackerConfig(
-            tau=cfg.tau,
-            max_lost=cfg.max_lost,
-            min_hits=cfg.min_hits,
-            motion=cfg.motion,
-            align_radius=cfg.align_radius,
-        ),
-        cfg.class_map,
-    )
-    seconds: Counter[str] = Counter()
-    occluded = []
-    n_detections: Counter[str] = Counter()
-
-    def timed(stage: str, fn, *args):
-        t0 = time.perf_counter()
-        result = fn(*args)
-        seconds[stage] += time.perf_counter() - t0
-        return result
-
+    tracker = _tracker(cfg)
+    timed = _Timer()
+    occluded: list[float] = []
+    detections: Counter[str] = Counter()
     image_dir, flow_f, flow_b = out / "image" / name, out / "flow_f" / name, out / "flow_b" / name
-    write_cam(image_dir / "cam.txt", K)
-    prev = None
-    for t in range(n):
-        rgb = timed("read", seq.read, t)
-        if prev is not None and rgb.shape != prev.shape:
-            raise ValueError(f"{seq.frames[t]}: frame size {rgb.shape[:2]} differs from the sequence's {prev.shape[:2]}")
-        timed("write", write_image, image_dir / f"{stems[t]}.jpg", rgb, cfg.jpeg_quality)
-        dets = timed("segment", detect, seq, t, rgb)
-        for c in dets.category_ids:
-            n_detections[str(int(c))] += 1
-        if prev is None:
-            timed("track", tracker.update, dets)
-        else:
-            f_path, b_path = flow_f / f"{stems[t - 1]}.flo", flow_b / f"{stems[t - 1]}.flo"
-            if flow_cached:
-                f, b = timed("flow", lambda: (read_flow(f_path), read_flow(b_path)))
+
+    writes = _BackgroundWriter(timed)
+    try:
+        writes.submit(write_cam, image_dir / "cam.txt", K)
+        prev = None
+        for t, stem in enumerate(stems):
+            rgb = timed("read", seq.read, t)
+            if prev is not None and rgb.shape != prev.shape:
+                raise ValueError(
+                    f"{seq.frames[t]}: frame size {rgb.shape[:2]} differs from the sequence's {prev.shape[:2]}"
+                )
+            writes.submit(write_image, image_dir / f"{stem}.jpg", rgb, cfg.jpeg_quality)
+            dets = timed("segment", detect, seq, t, rgb)
+            detections.update(str(int(c)) for c in dets.category_ids)
+            if prev is None:
+                timed("track", tracker.update, dets)
             else:
-                f, b = timed("flow", flow_method.pair, prev, rgb)
-                timed("write", write_flow, f_path, f)
-                timed("write", write_flow, b_path, b)
-            valid = timed("occlusion", non_occluded, b, f, cfg.occlusion)
-            occluded.append(1.0 - float(valid.mean()))
-            timed("track", tracker.update, dets, f, b, valid)
-        prev = rgb
+                f_path, b_path = flow_f / f"{stems[t - 1]}.flo", flow_b / f"{stems[t - 1]}.flo"
+                if flow_cached:
+                    f, b = timed("flow", _read_flows, f_path, b_path)
+                else:
+                    f, b = timed("flow", flow_method.pair, prev, rgb)
+                    writes.submit(write_flow, f_path, f)
+                    writes.submit(write_flow, b_path, b)
+                valid = timed("occlusion", non_occluded, b, f, cfg.occlusion)
+                occluded.append(1.0 - float(valid.mean()))
+                timed("track", tracker.update, dets, f, b, valid)
+            prev = rgb
+
+        tracked = timed("track", tracker.finish)
+        for stem, frame in zip(stems, tracked):
+            writes.submit(write_segmentation, out / "segmentation" / name / f"{stem}.npy", frame)
+            writes.submit(write_instance_map, out / "instances" / name / f"{stem}.png", frame, cfg.class_map)
+        writes.submit(write_mots, out / "mots" / f"{name}.txt", tracked, cfg.class_map)
+    finally:
+        writes.close()
     if not flow_cached:
-        write_json(flow_marker, {"flow": flow_digest, "pairs": n - 1})
-
-    tracked = timed("track", tracker.finish)
-    seg_dir, inst_dir = out / "segmentation" / name, out / "instances" / name
-    for stem, frame in zip(stems, tracked):
-        timed("write", write_segmentation, seg_dir / f"{stem}.npy", frame)
-        timed("write", write_instance_map, inst_dir / f"{stem}.png", frame, cfg.class_map)
-    timed("write", write_mots, out / "mots" / f"{name}.txt", tracked, cfg.class_map)
+        write_json(flow_marker, {"flow": flow_digest, "pairs": len(stems) - 1})
     h, w = prev.shape[:2]
-    part = timed("write", ytvis_sequence, name, stems, h, w, tracked)
-    write_json(state / "ytvis.json", part)
+    write_json(state / "ytvis.json", timed("write", ytvis_sequence, name, stems, h, w, tracked))
 
-    tracks_per_class: Counter[str] = Counter()
-    seen: set[int] = set()
-    lengths: Counter[int] = Counter()
-    for frame in tracked:
-        for tid, cat in zip(frame.track_ids, frame.category_ids):
-            lengths[int(tid)] += 1
-            if int(tid) not in seen:
-                seen.add(int(tid))
-                tracks_per_class[MOTS_CLASS_NAMES.get(cfg.class_map[int(cat)], str(cat))] += 1
     stats = {
         "config": cfg.digest(),
-        "frames": n,
+        "frames": len(stems),
         "height": h,
         "width": w,
         "intrinsics_guessed": guessed,
-        "detections_per_coco_category": dict(sorted(n_detections.items())),
-        "tracks": len(seen),
-        "tracks_per_class": dict(sorted(tracks_per_class.items())),
-        "mean_track_length": float(np.mean(list(lengths.values()))) if lengths else 0.0,
+        "detections_per_coco_category": dict(sorted(detections.items())),
+        **_track_stats(tracked, cfg),
         "occluded_fraction": float(np.mean(occluded)) if occluded else 0.0,
         "flow_cached": flow_cached,
-        "seconds": {k: round(v, 3) for k, v in sorted(seconds.items())},
+        "seconds": {k: round(v, 3) for k, v in sorted(timed.seconds.items())},
     }
     write_json(state / "done.json", stats)  # last: marks the sequence complete
     return stats
+
+
+def _track_stats(tracked: list[TrackedInstances], cfg: RunConfig) -> dict:
+    """Number of tracks (in all and per class) and their mean length in frames."""
+    lengths: Counter[int] = Counter()
+    classes: dict[int, str] = {}
+    for frame in tracked:
+        for tid, cat in zip(frame.track_ids.tolist(), frame.category_ids.tolist()):
+            lengths[tid] += 1
+            classes.setdefault(tid, MOTS_CLASS_NAMES.get(cfg.class_map[cat], str(cat)))
+    return {
+        "tracks": len(lengths),
+        "tracks_per_class": dict(sorted(Counter(classes.values()).items())),
+        "mean_track_length": float(np.mean(list(lengths.values()))) if lengths else 0.0,
+    }
 
 
 def status(cfg: RunConfig) -> dict[str, list[str]]:

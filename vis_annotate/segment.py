@@ -60,12 +60,19 @@ class CocoJsonDetections:
         ids = {img.get("id") for img in self._images.values()}
         self._anns: dict[object, list[dict]] = defaultdict(list)
         for ann in data["annotations"]:
-            if not isinstance(ann, dict) or "image_id" not in ann or "segmentation" not in ann or "category_id" not in ann:
+            if (
+                not isinstance(ann, dict)
+                or "image_id" not in ann
+                or "segmentation" not in ann
+                or "category_id" not in ann
+            ):
                 raise ValueError(
                     f"{self.path}: annotation {str(ann)[:200]} lacks image_id, category_id or segmentation"
                 )
             if ann["image_id"] not in ids:
-                raise ValueError(f"{self.path}: annotation {ann.get('id')} refers to unknown image_id {ann['image_id']}")
+                raise ValueError(
+                    f"{self.path}: annotation {ann.get('id')} refers to unknown image_id {ann['image_id']}"
+                )
             self._anns[ann["image_id"]].append(ann)
 
     def has(self, sequence: str, frame_file: str) -> bool:

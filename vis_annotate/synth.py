@@ -204,8 +204,15 @@ class SynthConfig:
             if isinstance(value, tuple) and f.name != "encodings":
                 if len(value) != 2 or not value[0] <= value[1]:
                     raise ValueError(f"{f.name} must be a (low, high) range with low <= high, got {value}")
-        shares = ("leaving_fraction", "person_fraction", "parked_fraction", "det_min_visible", "boundary_rate",
-                  "false_moving", "flip_rate")
+        shares = (
+            "leaving_fraction",
+            "person_fraction",
+            "parked_fraction",
+            "det_min_visible",
+            "boundary_rate",
+            "false_moving",
+            "flip_rate",
+        )
         for name in shares:
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
@@ -217,27 +224,38 @@ class SynthConfig:
                 f"[0, {self.miss_run / (1 + self.miss_run):.3f}], got {self.miss_rate}"
             )
         if self.det_min_area < self.gt_min_area:
-            raise ValueError(
-                f"det_min_area ({self.det_min_area}) must be >= gt_min_area ({self.gt_min_area})"
-            )
+            raise ValueError(f"det_min_area ({self.det_min_area}) must be >= gt_min_area ({self.gt_min_area})")
         if self.false_life < 1.0:
             raise ValueError(f"false_life must be >= 1 frame, got {self.false_life}")
         if len(self.encodings) != 3 or min(self.encodings) < 0 or sum(self.encodings) <= 0:
             raise ValueError(f"encodings must be 3 non-negative weights, not all 0, got {self.encodings}")
-        for name in ("spawn_rate", "false_rate", "accel", "pan_jitter", "pan_vertical",
-                     "pixel_noise", "score_noise", "crossings", "gt_min_area"):
+        for name in (
+            "spawn_rate",
+            "false_rate",
+            "accel",
+            "pan_jitter",
+            "pan_vertical",
+            "pixel_noise",
+            "score_noise",
+            "crossings",
+            "gt_min_area",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
 
 NOISY = SynthConfig()
 CLEAN = dataclasses.replace(
-    NOISY, miss_rate=0.0, boundary_rate=0.0, false_rate=0.0, score_noise=0.0, flip_rate=0.0,
-    shuffle=False, encodings=(1.0, 1.0, 1.0),
+    NOISY,
+    miss_rate=0.0,
+    boundary_rate=0.0,
+    false_rate=0.0,
+    score_noise=0.0,
+    flip_rate=0.0,
+    shuffle=False,
+    encodings=(1.0, 1.0, 1.0),
 )
-FAST = dataclasses.replace(
-    NOISY, pan_speed=(2.0, 8.0), car_speed=(8.0, 25.0), person_speed=(5.0, 15.0), miss_rate=0.05
-)
+FAST = dataclasses.replace(NOISY, pan_speed=(2.0, 8.0), car_speed=(8.0, 25.0), person_speed=(5.0, 15.0), miss_rate=0.05)
 CROWDED = dataclasses.replace(NOISY, initial_objects=(8, 12), spawn_rate=0.3, crossings=4)
 PRESETS: dict[str, SynthConfig] = {"clean": CLEAN, "noisy": NOISY, "fast": FAST, "crowded": CROWDED}
 
@@ -386,8 +404,12 @@ def _camera_path(rng: np.random.Generator, cfg: SynthConfig, frames: int, s: flo
 
     The velocity drifts back towards its start (10% a frame), so long sequences keep their pan speed.
     """
-    v0 = np.array([rng.uniform(*cfg.pan_speed) * rng.choice([-1.0, 1.0]),
-                   rng.uniform(-cfg.pan_vertical, cfg.pan_vertical)]) * s
+    v0 = (
+        np.array(
+            [rng.uniform(*cfg.pan_speed) * rng.choice([-1.0, 1.0]), rng.uniform(-cfg.pan_vertical, cfg.pan_vertical)]
+        )
+        * s
+    )
     v = np.empty((max(frames - 1, 0), 2))
     v_t = v0.copy()
     for t in range(len(v)):
@@ -403,8 +425,9 @@ def _walk(rng: np.random.Generator, frames: int, t_ref: int, std: float) -> np.n
     return walk - walk[t_ref]
 
 
-def _size(rng: np.random.Generator, cfg: SynthConfig, category: int, lane: float, s: float,
-          max_height: float = np.inf) -> tuple[int, int]:
+def _size(
+    rng: np.random.Generator, cfg: SynthConfig, category: int, lane: float, s: float, max_height: float = np.inf
+) -> tuple[int, int]:
     """``(h, w)`` in pixels of a new object whose bottom is at ``lane`` (0 far .. 1 near).
 
     Nearer objects are bigger; ``max_height`` (pixels) caps the height, not below the config's range.
@@ -525,8 +548,10 @@ def _crossing_pair(rng: np.random.Generator, cfg: SynthConfig, scene: _Scene) ->
 
 def _make_objects(rng: np.random.Generator, cfg: SynthConfig, scene: _Scene) -> list[_Object]:
     """All objects of a sequence, far to near (the drawing order)."""
-    objects = [_random_object(rng, cfg, scene, 0)
-               for _ in range(int(rng.integers(cfg.initial_objects[0], cfg.initial_objects[1] + 1)))]
+    objects = [
+        _random_object(rng, cfg, scene, 0)
+        for _ in range(int(rng.integers(cfg.initial_objects[0], cfg.initial_objects[1] + 1)))
+    ]
     for _ in range(cfg.crossings):
         objects += _crossing_pair(rng, cfg, scene)
     for t in range(1, scene.frames):
@@ -535,8 +560,15 @@ def _make_objects(rng: np.random.Generator, cfg: SynthConfig, scene: _Scene) -> 
     return sorted(objects, key=lambda o: o.lane)
 
 
-def _render(background: np.ndarray, scene: _Scene, objects: list[_Object], textures: list[np.ndarray],
-            t: int, rng: np.random.Generator, noise: float) -> tuple[np.ndarray, np.ndarray]:
+def _render(
+    background: np.ndarray,
+    scene: _Scene,
+    objects: list[_Object],
+    textures: list[np.ndarray],
+    t: int,
+    rng: np.random.Generator,
+    noise: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Frame ``t`` and its owner map (``textures[k]``: ``[h, w, 3]`` uint8 of ``objects[k]``).
 
     Returns:
@@ -603,8 +635,9 @@ class _Detector:
         self.missed: dict[int, bool] = {}
         self.blobs: list[_Blob] = []
 
-    def true(self, key: int, visible: np.ndarray, fraction: float, category: int
-             ) -> tuple[np.ndarray, int, float] | None:
+    def true(
+        self, key: int, visible: np.ndarray, fraction: float, category: int
+    ) -> tuple[np.ndarray, int, float] | None:
         """``(mask, category, score)`` of a detectable object, or None when it is missed.
 
         Args:
@@ -639,13 +672,15 @@ class _Detector:
         cfg, rng, scene = self.cfg, self.rng, self.scene
         for _ in range(int(rng.poisson(cfg.false_rate))):
             moving = rng.random() < cfg.false_moving
-            self.blobs.append(_Blob(
-                end=t + int(rng.geometric(1.0 / cfg.false_life)),
-                centre=scene.camera[t] + rng.uniform([0, 0], [scene.width, scene.height]),
-                half_size=rng.uniform(4, 40, 2) * scene.s,
-                ellipse=bool(rng.random() < 0.5),
-                category=int(rng.choice(_FALSE_MOVING_IDS if moving else list(STATIC_COCO_NAMES))),
-            ))
+            self.blobs.append(
+                _Blob(
+                    end=t + int(rng.geometric(1.0 / cfg.false_life)),
+                    centre=scene.camera[t] + rng.uniform([0, 0], [scene.width, scene.height]),
+                    half_size=rng.uniform(4, 40, 2) * scene.s,
+                    ellipse=bool(rng.random() < 0.5),
+                    category=int(rng.choice(_FALSE_MOVING_IDS if moving else list(STATIC_COCO_NAMES))),
+                )
+            )
         self.blobs = [b for b in self.blobs if b.end > t]
         for blob in self.blobs:
             mask = blob.mask(scene, t)
@@ -762,11 +797,13 @@ def render_sequence(
         gt, found, frame_boxes = _annotate(cfg, objects, owner, t, track_of, detector)
         images.append(image)
         gts.append(gt)
-        detections.append(Detections(
-            np.stack([f[0] for f in found]) if found else np.zeros((0, height, width), bool),
-            np.array([f[1] for f in found], np.int64),
-            np.array([f[2] for f in found], np.float32),
-        ))
+        detections.append(
+            Detections(
+                np.stack([f[0] for f in found]) if found else np.zeros((0, height, width), bool),
+                np.array([f[1] for f in found], np.int64),
+                np.array([f[2] for f in found], np.float32),
+            )
+        )
         detection_tracks.append(np.array([f[3] for f in found], np.int64))
         boxes.append(frame_boxes)
     return SynthSequence(
@@ -812,24 +849,27 @@ def _segmentation(mask: np.ndarray, encoding: str) -> dict | list:
     return rle.encode(mask)
 
 
-def _coco_annotations(seq: SynthSequence, cfg: SynthConfig, rng: np.random.Generator,
-                      image_ids: list[int], first_id: int) -> list[dict]:
+def _coco_annotations(
+    seq: SynthSequence, cfg: SynthConfig, rng: np.random.Generator, image_ids: list[int], first_id: int
+) -> list[dict]:
     """COCO annotations of a sequence's detections, numbered from ``first_id``, encodings drawn by ``rng``."""
     weights = np.asarray(cfg.encodings, float) / sum(cfg.encodings)
     annotations = []
     for image_id, dets in zip(image_ids, seq.detections):
         for mask, category, score in zip(dets.masks, dets.category_ids, dets.scores):
             x, y, w, h = cv2.boundingRect(mask.astype(np.uint8))
-            annotations.append({
-                "id": first_id + len(annotations),
-                "image_id": image_id,
-                "category_id": int(category),
-                "segmentation": _segmentation(mask, str(rng.choice(_ENCODINGS, p=weights))),
-                "area": int(mask.sum()),
-                "bbox": [x, y, w, h],
-                "score": float(score),
-                "iscrowd": 0,
-            })
+            annotations.append(
+                {
+                    "id": first_id + len(annotations),
+                    "image_id": image_id,
+                    "category_id": int(category),
+                    "segmentation": _segmentation(mask, str(rng.choice(_ENCODINGS, p=weights))),
+                    "area": int(mask.sum()),
+                    "bbox": [x, y, w, h],
+                    "score": float(score),
+                    "iscrowd": 0,
+                }
+            )
     return annotations
 
 
@@ -913,8 +953,9 @@ def generate(
         files = _write_frames(out / "input" / seq.name, seq)
         write_mots(out / "gt" / f"{seq.name}.txt", seq.gt)
         ids = list(range(len(images) + 1, len(images) + 1 + frames))
-        images += [{"id": i, "file_name": f"{seq.name}/{f}", "height": height, "width": width}
-                   for i, f in zip(ids, files)]
+        images += [
+            {"id": i, "file_name": f"{seq.name}/{f}", "height": height, "width": width} for i, f in zip(ids, files)
+        ]
         rng = np.random.default_rng([seed, index, 2])
         annotations += _coco_annotations(seq, cfg, rng, ids, len(annotations) + 1)
         stats["tracks"] += len(seq.draw_order)
@@ -924,10 +965,21 @@ def generate(
     categories = [{"id": i, "name": n} for i, n in sorted({**COCO_NAMES, **STATIC_COCO_NAMES}.items())]
     _write_json(out / "detections.json", {"images": images, "annotations": annotations, "categories": categories})
     info = SynthInfo(out, preset, seed, tuple(names), frames, height, width, cfg, stats)
-    _write_json(out / "synth.json", {
-        "preset": preset, "seed": seed, "sequences": sequences, "frames": frames, "height": height,
-        "width": width, "names": names, "config": dataclasses.asdict(cfg), "stats": stats,
-    }, indent=2)
+    _write_json(
+        out / "synth.json",
+        {
+            "preset": preset,
+            "seed": seed,
+            "sequences": sequences,
+            "frames": frames,
+            "height": height,
+            "width": width,
+            "names": names,
+            "config": dataclasses.asdict(cfg),
+            "stats": stats,
+        },
+        indent=2,
+    )
     return info
 
 

@@ -170,7 +170,9 @@ class MaskTracker:
         if self._shape is None:
             self._shape = (h, w)
         elif self._shape != (h, w):
-            raise ValueError(f"frame {t}: detections are {h}x{w}, earlier frames were {self._shape[0]}x{self._shape[1]}")
+            raise ValueError(
+                f"frame {t}: detections are {h}x{w}, earlier frames were {self._shape[0]}x{self._shape[1]}"
+            )
         if t > 0 and (flow is None or flow_back is None):
             raise ValueError(f"frame {t}: flows from the previous frame are required")
 
@@ -187,7 +189,13 @@ class MaskTracker:
         for di in sorted(set(range(len(dets))) - set(matched_dets)):
             mask = dets.masks[di]
             track = _Track(
-                uid=self._next_uid, group=int(groups[di]), last_frame=t, mask=mask, carried=mask, shape=mask, shape_frame=t
+                uid=self._next_uid,
+                group=int(groups[di]),
+                last_frame=t,
+                mask=mask,
+                carried=mask,
+                shape=mask,
+                shape_frame=t,
             )
             track.observations[t] = (mask, int(dets.category_ids[di]), float(dets.scores[di]))
             self._next_uid += 1
@@ -254,9 +262,9 @@ class MaskTracker:
                 radii.append(radius)
                 owner.append(i)
         # The flow cue is scored on non-occluded pixels (the paper's rule); shifted shapes on all.
-        aff = index.iou(np.stack(flow_preds), valid)
+        aff = index.iou(flow_preds, valid)
         if motion_preds:
-            motion_aff = index.aligned_iou(np.stack(motion_preds), radii)
+            motion_aff = index.aligned_iou(motion_preds, radii)
             np.maximum.at(aff, np.array(owner), motion_aff)
         same_class = np.array([tr.group for tr in self._tracks])[:, None] == groups[None, :]
         if self.config.motion:
@@ -288,7 +296,7 @@ class MaskTracker:
                 if d > 3 * sigma:
                     continue
                 moved = shift_mask(track.shape, *(det_c[j] - c_shape))
-                iou = index.aligned_iou(moved[None], 1, columns=[j])[0, j]
+                iou = index.aligned_iou([moved], 1, columns=[j])[0, j]
                 out[i, j] = iou * np.exp(-0.5 * (d / sigma) ** 2)
         return out
 
@@ -317,7 +325,9 @@ class MaskTracker:
         if whole:
             v_new = (_centroid(mask) - _centroid(track.shape)) / (t - track.shape_frame)
             a = self.config.velocity_smoothing
-            track.velocity = v_new if track.velocity is None or not track.confirmed else a * v_new + (1 - a) * track.velocity
+            track.velocity = (
+                v_new if track.velocity is None or not track.confirmed else a * v_new + (1 - a) * track.velocity
+            )
             track.shape, track.shape_frame = mask, t
             track.confirmed += 1
         track.mask = mask
