@@ -12,7 +12,7 @@ __all__ = ["DetectionIndex", "areas", "bbox", "centroids", "iou_matrix", "shift_
 
 def areas(masks: np.ndarray) -> np.ndarray:
     """``[N]`` pixel counts of ``[N, H, W]`` masks."""
-    return np.count_nonzero(masks, axis=(1, 2))
+    return np.array([np.count_nonzero(m) for m in masks], dtype=np.int64)
 
 
 def centroids(masks: np.ndarray) -> np.ndarray:

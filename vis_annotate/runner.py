@@ -19,6 +19,7 @@ import json
 import logging
 import os
 import platform
+import sys
 import threading
 import time
 import traceback
@@ -121,7 +122,7 @@ def run(
         from joblib import Parallel, delayed
 
         results = Parallel(n_jobs=min(jobs, len(todo)), return_as="generator")(
-            delayed(_guarded)(cfg, name, fail_fast) for name in todo
+            delayed(_in_worker)(cfg, name, fail_fast) for name in todo
         )
         for name, ok in _progress(zip(todo, results), len(todo), progress):
             (done if ok else failed).append(name)
@@ -139,6 +140,16 @@ def _progress(items, total: int, enabled: bool):
     from tqdm import tqdm
 
     return tqdm(items, total=total, desc="sequences", unit="seq")
+
+
+def _in_worker(cfg: RunConfig, name: str, fail_fast: bool) -> bool:
+    """:func:`_guarded` in a worker process: one thread each, the processes share the cores."""
+    import cv2
+
+    cv2.setNumThreads(1)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+    return _guarded(cfg, name, fail_fast)
 
 
 def _guarded(cfg: RunConfig, name: str, fail_fast: bool) -> bool:

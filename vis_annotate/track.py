@@ -85,15 +85,17 @@ class _Track:
     carried: np.ndarray  # [H, W] bool, `mask` carried by the flow to the current frame
     shape: np.ndarray  # [H, W] bool, the last observation that looked whole (not occluded)
     shape_frame: int
+    mask_c: np.ndarray  # [2] centroids (x, y) of `mask` and `shape`
+    shape_c: np.ndarray
     velocity: np.ndarray | None = None  # [2] (x, y) pixels per frame; None until known
     confirmed: int = 0  # velocity updates from two whole observations (not from the flow)
     observations: dict[int, tuple[np.ndarray, int, float]] = field(default_factory=dict)
     # frame -> (mask, COCO category, score)
 
 
-def _centroid(mask: np.ndarray) -> np.ndarray:
-    """(x, y) centroid of a ``[H, W]`` mask; NaN when empty."""
-    box = bbox(mask)
+def _centroid(mask: np.ndarray, box: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """(x, y) centroid of a ``[H, W]`` mask (whose box may be given); NaN when empty."""
+    box = box or bbox(mask)
     if box is None:
         return np.array([np.nan, np.nan])
     y0, _, x0, _ = box
@@ -188,6 +190,7 @@ class MaskTracker:
             self._observe(self._tracks[ti], dets, index, di, t)
         for di in sorted(set(range(len(dets))) - set(matched_dets)):
             mask = dets.masks[di]
+            c = _centroid(mask, index.boxes[di])
             track = _Track(
                 uid=self._next_uid,
                 group=int(groups[di]),
@@ -196,6 +199,8 @@ class MaskTracker:
                 carried=mask,
                 shape=mask,
                 shape_frame=t,
+                mask_c=c,
+                shape_c=c,
             )
             track.observations[t] = (mask, int(dets.category_ids[di]), float(dets.scores[di]))
             self._next_uid += 1
@@ -242,7 +247,7 @@ class MaskTracker:
             # The observed mask moved to where the flow carried it (its centroid's displacement).
             c = _centroid(track.carried)
             if not np.isnan(c).any():
-                preds.append((shift_mask(track.mask, *(c - _centroid(track.mask))), r))
+                preds.append((shift_mask(track.mask, *(c - track.mask_c)), r))
             # The whole shape moved at the track's own velocity; its error grows with the time.
             if track.velocity is not None:
                 dt = self._frame - track.shape_frame
@@ -281,14 +286,14 @@ class MaskTracker:
         """
         n, m = same_class.shape
         out = np.zeros((n, m))
-        det_c = np.array([_centroid(d) for d in index.masks])
+        det_c = np.array([_centroid(d, box) for d, box in zip(index.masks, index.boxes)])
         for i, track in enumerate(self._tracks):
             box = bbox(track.shape)
             if box is None:
                 continue
             size = max(box[1] - box[0], box[3] - box[2])
             dt = self._frame - track.shape_frame
-            c_shape = _centroid(track.shape)
+            c_shape = track.shape_c
             expected = c_shape + (track.velocity * dt if track.velocity is not None else 0.0)
             sigma = (0.15 * size + 2.0 if track.confirmed else 0.5 * size + 5.0) * np.sqrt(dt)
             for j in np.flatnonzero(same_class[i]):
@@ -315,6 +320,7 @@ class MaskTracker:
 
     def _observe(self, track: _Track, dets: Detections, index: DetectionIndex, di: int, t: int) -> None:
         mask = dets.masks[di]
+        c = _centroid(mask, index.boxes[di])
         # A partial view (occluded by a neighbour, or much smaller than the track's shape) would
         # bias the velocity through its centroid and the next prediction through its shape: it
         # updates neither. A 1-px boundary error changes a thin object's area by a fifth, hence the
@@ -323,14 +329,14 @@ class MaskTracker:
         touching = index.touches_others(di)
         whole = area >= (self.config.whole_fraction if touching else self.config.noise_fraction) * shape_area
         if whole:
-            v_new = (_centroid(mask) - _centroid(track.shape)) / (t - track.shape_frame)
+            v_new = (c - track.shape_c) / (t - track.shape_frame)
             a = self.config.velocity_smoothing
             track.velocity = (
                 v_new if track.velocity is None or not track.confirmed else a * v_new + (1 - a) * track.velocity
             )
-            track.shape, track.shape_frame = mask, t
+            track.shape, track.shape_frame, track.shape_c = mask, t, c
             track.confirmed += 1
-        track.mask = mask
+        track.mask, track.mask_c = mask, c
         track.carried = mask
         track.last_frame = t
         track.observations[t] = (mask, int(dets.category_ids[di]), float(dets.scores[di]))
