@@ -4,6 +4,8 @@ Each configuration runs in its own subprocess (so peak memory is per configurati
 synthetic KITTI-like batch: 832x256, batch 4, random image, smooth random depth in [3, 60] m,
 a 0.8 m forward step with a small yaw. One iteration = forward + backward of
 ``warped.sum() + warped_depth.sum()`` with gradients to image, depth and the pose 6-vector.
+Times are the fastest iteration (the machines this runs on are shared: the minimum is the
+stable estimate of the cost; the medians are in the ``--json`` output).
 
 "official" is the official code's algorithm: the same projection and sampling as ours, but the
 z-buffer is done per image in a Python loop by sorting (index, then inverse depth) and keeping
@@ -158,8 +160,10 @@ def run_one(config: str, impl: str, device: str, batch: int, height: int, width:
     return {
         "config": config,
         "impl": impl,
-        "fwd_ms": 1e3 * statistics.median(fwd),
-        "total_ms": 1e3 * statistics.median(total),
+        "fwd_ms": 1e3 * min(fwd),
+        "total_ms": 1e3 * min(total),
+        "median_fwd_ms": 1e3 * statistics.median(fwd),
+        "median_total_ms": 1e3 * statistics.median(total),
         "peak_mib": peak,
     }
 
@@ -189,7 +193,7 @@ def main() -> None:
     parser.add_argument("--height", type=int, default=256)
     parser.add_argument("--width", type=int, default=832)
     parser.add_argument("--iters", type=int, default=5, help="timed iterations (after 2 warm-up)")
-    parser.add_argument("--rounds", type=int, default=2, help="subprocess rounds per configuration; best kept")
+    parser.add_argument("--rounds", type=int, default=3, help="subprocess rounds per configuration; best kept")
     parser.add_argument("--only", choices=CONFIGS, help="run one configuration")
     parser.add_argument("--json", type=Path, help="also write the results here")
     parser.add_argument("--worker", nargs=2, metavar=("CONFIG", "IMPL"), help=argparse.SUPPRESS)
@@ -215,8 +219,8 @@ def main() -> None:
                 print(f"# {config:10s} {impl:9s} {r['total_ms']:7.0f} ms", file=sys.stderr)
 
     print(f"Machine: {_machine(args.device)}; torch {torch.__version__}; device {args.device}; "
-          f"batch {args.batch}, {args.width}x{args.height}; median of {args.iters} iterations (after 2 warm-up), "
-          f"best of {args.rounds} rounds\n")
+          f"batch {args.batch}, {args.width}x{args.height}; fastest of {args.iters} iterations (after 2 warm-up) "
+          f"x {args.rounds} rounds\n")
     print("| warp | official fwd / fwd+bwd (ms) | ours fwd / fwd+bwd (ms) | speed-up fwd+bwd | peak MiB official / ours |")
     print("|---|---|---|---|---|")
     for config in [args.only] if args.only else CONFIGS:

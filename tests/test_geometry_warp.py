@@ -302,10 +302,12 @@ def test_no_depth_and_behind_camera_are_invalid():
     depth = torch.full((1, 1, H, W), 5.0, dtype=DT)
     depth[..., 10:20, 10:20] = 0
     depth[..., 0:5, 0:5] = -1
+    depth[..., 30:32, 40:44] = float("inf")
     K, T = _K(), torch.eye(4, dtype=DT)[None]
     _, valid = G.inverse_warp(image, depth, T, K)
-    assert valid.sum() == H * W - 100 - 25
+    assert valid.sum() == H * W - 100 - 25 - 8
     warped, warped_depth, valid = G.forward_warp(image, depth, T, K)
+    assert valid.sum() == H * W - 100 - 25 - 8
     assert not valid[..., 10:20, 10:20].any() and (warped_depth[..., 10:20, 10:20] == 0).all()
     assert (warped_depth[valid.bool()] == 5).all()
     # Moving 1 m back, a no-depth pixel's "point" (the camera centre) would sit at Z = 1 in the
@@ -333,6 +335,12 @@ def test_splat_rounds_to_nearest_pixel_and_drops_outside():
     assert valid.flatten().tolist() == [1.0, 1.0, 1.0, 0.0]
 
 
+def test_splat_drops_non_finite_points():
+    uv = torch.tensor([[[float("nan"), 1.0, float("inf")], [0.0, 0.0, 0.0]]], dtype=DT)
+    depth, valid = G.splat_depth(uv, torch.tensor([[[1.0, 2.0, 3.0]]], dtype=DT), 1, 3)
+    assert depth.flatten().tolist() == [0.0, 2.0, 0.0]
+
+
 def test_splat_keeps_nearest_whatever_the_order():
     uv = torch.tensor([[[1.1, 0.9, 1.2, 3.0], [0.0, 0.2, -0.1, 0.0]]], dtype=DT)
     z = torch.tensor([[[4.0, 2.5, 7.0, -1.0]]], dtype=DT)  # z <= 0 never splats
@@ -354,7 +362,7 @@ def test_forward_warp_matches_the_plain_composition(upscale):
     warped, warped_depth, valid = G.forward_warp(image, depth, T_tgt_src, K, upscale)
     up = depth.repeat_interleave(upscale, -1).repeat_interleave(upscale, -2)
     uv, z = G.reproject(up, T_tgt_src, G.scale_intrinsics(K, upscale), K)
-    ref_depth, ref_hit = G.splat_depth(uv, torch.where(up > 0, z, 0), H, W)
+    ref_depth, _ = G.splat_depth(uv, torch.where(up > 0, z, 0), H, W)
     ref_warped, ref_valid = G.inverse_warp(image, ref_depth, G.invert_pose(T_tgt_src), K)
     assert torch.equal(valid, ref_valid)
     assert valid.mean() > 0.5

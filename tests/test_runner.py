@@ -209,3 +209,16 @@ def test_noisy_videos_meet_the_tracking_bar(tmp_path):
     run(resolve_config("folder", data / "input", out, detections=str(data / "detections.json")), progress=False)
     avg = evaluate_mots(data / "gt", out / "mots")["average"]
     assert avg["AssA"] > 0.7 and avg["IDF1"] > 0.75, avg
+
+
+def test_rerun_after_frames_are_removed_leaves_no_stale_files(synth, tmp_path):
+    data = tmp_path / "input"
+    shutil.copytree(synth / "input", data)
+    out = tmp_path / "out"
+    cfg = resolve_config("folder", data, out, detections=str(synth / "detections.json"))
+    run(cfg, progress=False)
+    (data / "seq0000" / f"{FRAMES - 1:06d}.png").unlink()
+    run(cfg, progress=False)
+    for sub, n in (("image", FRAMES - 1), ("segmentation", FRAMES - 1), ("flow_f", FRAMES - 2), ("flow_b", FRAMES - 2)):
+        files = [p for p in (out / sub / "seq0000").iterdir() if p.suffix != ".txt"]
+        assert len(files) == n, sub

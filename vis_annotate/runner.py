@@ -15,6 +15,7 @@ the input is done, whichever shard finishes last.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -86,17 +87,29 @@ def _state(out: Path, name: str) -> Path:
 def plan(cfg: RunConfig, shard: tuple[int, int] = (0, 1), force: bool = False) -> tuple[list[str], list[str]]:
     """The sequences of this shard: (to do, already done with this configuration)."""
     source = build_source(cfg.reader, cfg.input, height=cfg.height, width=cfg.width)
-    names = source.names()[shard[0] :: shard[1]]
-    out = Path(cfg.output)
-    digest = cfg.digest()
     todo, done = [], []
-    for name in names:
-        marker = _state(out, name) / "done.json"
-        if not force and marker.is_file() and json.loads(marker.read_text()).get("config") == digest:
-            done.append(name)
-        else:
-            todo.append(name)
+    for name in source.names()[shard[0] :: shard[1]]:
+        (done if not force and _is_done(cfg, source.sequence(name)) else todo).append(name)
     return todo, done
+
+
+def _input_digest(cfg: RunConfig, seq: Sequence) -> str:
+    """A hash of what a sequence's outputs are made from besides the configuration: its frame
+    files (names and sizes) and the detections file (size and modification time)."""
+    parts = [(p.name, p.stat().st_size) for p in seq.frames]
+    if cfg.detections:
+        st = Path(cfg.detections).stat()
+        parts.append((st.st_size, st.st_mtime_ns))
+    return hashlib.sha1(json.dumps(parts).encode()).hexdigest()[:12]
+
+
+def _is_done(cfg: RunConfig, seq: Sequence) -> bool:
+    """Whether the sequence was annotated with this configuration from these inputs."""
+    marker = _state(Path(cfg.output), seq.name) / "done.json"
+    if not marker.is_file():
+        return False
+    done = json.loads(marker.read_text())
+    return done.get("config") == cfg.digest() and done.get("inputs") == _input_digest(cfg, seq)
 
 
 def run(
@@ -257,6 +270,14 @@ class _BackgroundWriter:
             self._pool.shutdown(wait=True, cancel_futures=True)
 
 
+def _remove_stale(folder: Path, keep: set[str]) -> None:
+    """Delete files of an earlier run that this one did not write (the loader reads every file)."""
+    for path in folder.iterdir():
+        if path.is_file() and path.name not in keep:
+            log.warning("removing %s: not a frame of the sequence any more", path)
+            path.unlink()
+
+
 def _read_flows(f_path: Path, b_path: Path) -> tuple[np.ndarray, np.ndarray]:
     return read_flow(f_path), read_flow(b_path)
 
@@ -326,6 +347,11 @@ def annotate_sequence(cfg: RunConfig, name: str) -> dict:
         writes.submit(write_mots, out / "mots" / f"{name}.txt", tracked, cfg.class_map)
     finally:
         writes.close()
+    _remove_stale(image_dir, {f"{s}.jpg" for s in stems} | {"cam.txt"})
+    _remove_stale(out / "segmentation" / name, {f"{s}.npy" for s in stems})
+    _remove_stale(out / "instances" / name, {f"{s}.png" for s in stems})
+    for folder in (flow_f, flow_b):
+        _remove_stale(folder, {f"{s}.flo" for s in stems[:-1]})
     if not flow_cached:
         write_json(flow_marker, {"flow": flow_digest, "pairs": len(stems) - 1})
     h, w = prev.shape[:2]
@@ -333,6 +359,7 @@ def annotate_sequence(cfg: RunConfig, name: str) -> dict:
 
     stats = {
         "config": cfg.digest(),
+        "inputs": _input_digest(cfg, seq),
         "frames": len(stems),
         "height": h,
         "width": w,
@@ -365,14 +392,11 @@ def _track_stats(tracked: list[TrackedInstances], cfg: RunConfig) -> dict:
 def status(cfg: RunConfig) -> dict[str, list[str]]:
     """Sequences of the whole input by state: done, failed, pending (across all shards)."""
     source = build_source(cfg.reader, cfg.input, height=cfg.height, width=cfg.width)
-    out, digest = Path(cfg.output), cfg.digest()
     result: dict[str, list[str]] = {"done": [], "failed": [], "pending": []}
     for name in source.names():
-        state = _state(out, name)
-        marker = state / "done.json"
-        if marker.is_file() and json.loads(marker.read_text()).get("config") == digest:
+        if _is_done(cfg, source.sequence(name)):
             result["done"].append(name)
-        elif (state / "failed.json").is_file():
+        elif (_state(Path(cfg.output), name) / "failed.json").is_file():
             result["failed"].append(name)
         else:
             result["pending"].append(name)
