@@ -34,10 +34,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from insta_dm.geometry import (  # noqa: E402
+    forward_warp,
     inverse_warp,
     inverse_warp_with_depth,
     invert_pose,
-    forward_warp,
     pose_vec_to_mat,
     reproject,
     scale_intrinsics,
@@ -173,6 +173,19 @@ def run_one(config: str, impl: str, device: str, batch: int, height: int, width:
 # ---------------------------------------------------------------------------------------------
 
 
+def _agreement(device: str) -> str:
+    """Both implementations on a small batch: the share of pixels where their outputs agree."""
+    image, depth, K, pose = _inputs(2, 64, 208, device)
+    T = pose_vec_to_mat(pose)
+    parts = []
+    for upscale in (1, 2, 3):
+        ours = forward_warp(image, depth, T, K, upscale)
+        base = official_forward_warp(image, depth, T, K, upscale)
+        same = (ours[2] == base[2]) & ((ours[1] - base[1]).abs() <= 1e-4 * base[1].abs().clamp(min=1))
+        parts.append(f"upscale {upscale}: {100 * same.double().mean().item():.3f}%")
+    return "pixels where ours and official agree (validity and depth): " + ", ".join(parts)
+
+
 def _machine(device: str) -> str:
     if device.startswith("cuda"):
         return torch.cuda.get_device_name()
@@ -210,7 +223,17 @@ def main() -> None:
     for _ in range(args.rounds):
         for config in [args.only] if args.only else CONFIGS:
             for impl in ("ours",) if config == "inverse" else IMPLS:
-                cmd = [sys.executable, __file__, "--worker", config, impl, "--device", args.device, "--iters", str(args.iters)]
+                cmd = [
+                    sys.executable,
+                    __file__,
+                    "--worker",
+                    config,
+                    impl,
+                    "--device",
+                    args.device,
+                    "--iters",
+                    str(args.iters),
+                ]
                 cmd += [f"--{k}={v}" for k, v in shape.items()]
                 out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
                 r = json.loads(out.strip().splitlines()[-1])
@@ -218,20 +241,29 @@ def main() -> None:
                     results[config, impl] = r
                 print(f"# {config:10s} {impl:9s} {r['total_ms']:7.0f} ms", file=sys.stderr)
 
-    print(f"Machine: {_machine(args.device)}; torch {torch.__version__}; device {args.device}; "
-          f"batch {args.batch}, {args.width}x{args.height}; fastest of {args.iters} iterations (after 2 warm-up) "
-          f"x {args.rounds} rounds\n")
-    print("| warp | official fwd / fwd+bwd (ms) | ours fwd / fwd+bwd (ms) | speed-up fwd+bwd | peak MiB official / ours |")
+    print(_agreement(args.device) + "\n")
+    print(
+        f"Machine: {_machine(args.device)}; torch {torch.__version__}; device {args.device}; "
+        f"batch {args.batch}, {args.width}x{args.height}; fastest of {args.iters} iterations (after 2 warm-up) "
+        f"x {args.rounds} rounds\n"
+    )
+    print(
+        "| warp | official fwd / fwd+bwd (ms) | ours fwd / fwd+bwd (ms) | speed-up fwd+bwd | peak MiB official / ours |"
+    )
     print("|---|---|---|---|---|")
     for config in [args.only] if args.only else CONFIGS:
         ours = results[config, "ours"]
         base = results.get((config, "official"))
         name = "inverse" if config == "inverse" else f"forward, upscale {config[-1]}"
+        times = f"{ours['fwd_ms']:.0f} / {ours['total_ms']:.0f}"
         if base is None:
-            print(f"| {name} | (same as ours) | {ours['fwd_ms']:.0f} / {ours['total_ms']:.0f} | - | - / {ours['peak_mib']:.0f} |")
+            print(f"| {name} | (same as ours) | {times} | - | - / {ours['peak_mib']:.0f} |")
         else:
-            print(f"| {name} | {base['fwd_ms']:.0f} / {base['total_ms']:.0f} | {ours['fwd_ms']:.0f} / {ours['total_ms']:.0f} "
-                  f"| {base['total_ms'] / ours['total_ms']:.2f}x | {base['peak_mib']:.0f} / {ours['peak_mib']:.0f} |")
+            speedup = base["total_ms"] / ours["total_ms"]
+            print(
+                f"| {name} | {base['fwd_ms']:.0f} / {base['total_ms']:.0f} | {times} | {speedup:.2f}x "
+                f"| {base['peak_mib']:.0f} / {ours['peak_mib']:.0f} |"
+            )
     if args.json:
         args.json.write_text(json.dumps([*results.values()], indent=2))
 

@@ -767,7 +767,7 @@ def forward_warp_mask(mask: Tensor, depth: Tensor, T_tgt_src: Tensor, K: Tensor,
 # ----------------------------------------------------------------------------------------------
 
 
-def ssim(x: Tensor, y: Tensor, c1: float = 0.01**2, c2: float = 0.03**2) -> Tensor:
+def ssim(x: Tensor, y: Tensor, *, c1: float = 0.01**2, c2: float = 0.03**2) -> Tensor:
     """Structural similarity over 3x3 windows (average pooling, reflection padding), as the peers use.
 
     Args:
@@ -791,7 +791,7 @@ def ssim(x: Tensor, y: Tensor, c1: float = 0.01**2, c2: float = 0.03**2) -> Tens
     return num / den
 
 
-def edge_aware_smoothness(depth: Tensor, image: Tensor, squared: bool = True, normalize: bool = True) -> Tensor:
+def edge_aware_smoothness(depth: Tensor, image: Tensor, *, squared: bool = True, normalize: bool = True) -> Tensor:
     """Edge-aware depth smoothness, ``mean (|d_x D| e^{-|d_x I|})^2 + mean (|d_y D| e^{-|d_y I|})^2``.
 
     The paper's term is squared (``squared=True``); the official code uses L1 (``squared=False``)

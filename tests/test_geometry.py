@@ -78,7 +78,12 @@ class TestCheckShape:
 
 
 def _bad_calls():
-    img, d, T, K = torch.rand(2, 3, 6, 7), torch.rand(2, 1, 6, 7) + 1, torch.eye(4).expand(2, 4, 4), _K(dtype=torch.float32)
+    img, d, T, K = (
+        torch.rand(2, 3, 6, 7),
+        torch.rand(2, 1, 6, 7) + 1,
+        torch.eye(4).expand(2, 4, 4),
+        _K(dtype=torch.float32),
+    )
     uv, z = torch.rand(2, 2, 5), torch.rand(2, 1, 5)
     return [
         ("inverse_warp", lambda: G.inverse_warp(img, d[:, :, :5], T, K), "depth: expected shape [B, 1, H, W]"),
@@ -129,11 +134,15 @@ class TestRotations:
     def test_euler_direction(self):
         # +90 degrees about z turns the x axis into the y axis.
         R = G.euler_to_rotation(torch.tensor([0.0, 0.0, math.pi / 2], dtype=torch.float64))
-        torch.testing.assert_close(R @ torch.tensor([1.0, 0, 0], dtype=torch.float64), torch.tensor([0.0, 1, 0], dtype=torch.float64))
+        torch.testing.assert_close(
+            R @ torch.tensor([1.0, 0, 0], dtype=torch.float64), torch.tensor([0.0, 1, 0], dtype=torch.float64)
+        )
 
     def test_euler_round_trip(self):
         g = torch.Generator().manual_seed(1)
-        a = (torch.rand(200, 3, generator=g, dtype=torch.float64) - 0.5) * torch.tensor([2 * 3.1, 3.1, 2 * 3.1], dtype=torch.float64)
+        a = (torch.rand(200, 3, generator=g, dtype=torch.float64) - 0.5) * torch.tensor(
+            [2 * 3.1, 3.1, 2 * 3.1], dtype=torch.float64
+        )
         torch.testing.assert_close(G.rotation_to_euler(G.euler_to_rotation(a)), a, atol=1e-10, rtol=0)
 
     @pytest.mark.parametrize("ry", [math.pi / 2, -math.pi / 2])
@@ -151,13 +160,20 @@ class TestRotations:
     def test_axis_angle_round_trip(self):
         g = torch.Generator().manual_seed(2)
         axis = F.normalize(torch.randn(50, 3, generator=g, dtype=torch.float64), dim=-1)
-        angle = torch.cat([torch.rand(47, generator=g, dtype=torch.float64) * 3.1, torch.tensor([0.0, 1e-9, 1e-5], dtype=torch.float64)])
+        angle = torch.cat(
+            [
+                torch.rand(47, generator=g, dtype=torch.float64) * 3.1,
+                torch.tensor([0.0, 1e-9, 1e-5], dtype=torch.float64),
+            ]
+        )
         w = axis * angle[:, None]
         torch.testing.assert_close(G.rotation_to_axis_angle(G.axis_angle_to_rotation(w)), w, atol=1e-9, rtol=0)
 
     def test_axis_angle_near_pi(self):
         # The axis of a half turn is only defined up to sign: compare the rotations.
-        w = F.normalize(torch.tensor([[1.0, -2.0, 0.5], [0.0, 0.0, 1.0]], dtype=torch.float64), dim=-1) * (math.pi - 1e-7)
+        w = F.normalize(torch.tensor([[1.0, -2.0, 0.5], [0.0, 0.0, 1.0]], dtype=torch.float64), dim=-1) * (
+            math.pi - 1e-7
+        )
         R = G.axis_angle_to_rotation(w)
         w2 = G.rotation_to_axis_angle(R)
         torch.testing.assert_close(w2.norm(dim=-1), w.norm(dim=-1), atol=1e-6, rtol=0)
@@ -184,7 +200,9 @@ class TestPoses:
         v = torch.tensor([[1.0, 2.0, 3.0, 0.0, 0.0, math.pi / 2]], dtype=torch.float64)
         T_b_a = G.pose_vec_to_mat(v)
         X_a = torch.tensor([[[1.0], [0.0], [0.0]]], dtype=torch.float64)
-        torch.testing.assert_close(G.transform_points(T_b_a, X_a)[0, :, 0], torch.tensor([1.0, 3.0, 3.0], dtype=torch.float64))
+        torch.testing.assert_close(
+            G.transform_points(T_b_a, X_a)[0, :, 0], torch.tensor([1.0, 3.0, 3.0], dtype=torch.float64)
+        )
 
     def test_invert_is_exact(self):
         T = G.pose_vec_to_mat(_random_pose(6, scale=1.0))
@@ -202,8 +220,12 @@ class TestPoses:
         T_c_b = G.pose_vec_to_mat(_random_pose(3, seed=2))
         X_a = torch.randn(3, 3, 5, 4, dtype=torch.float64)
         T_c_a = G.compose_poses(T_c_b, T_b_a)
-        torch.testing.assert_close(G.transform_points(T_c_a, X_a), G.transform_points(T_c_b, G.transform_points(T_b_a, X_a)))
-        torch.testing.assert_close(G.compose_poses(T_b_a, G.invert_pose(T_b_a)), torch.eye(4, dtype=torch.float64).expand(3, 4, 4))
+        torch.testing.assert_close(
+            G.transform_points(T_c_a, X_a), G.transform_points(T_c_b, G.transform_points(T_b_a, X_a))
+        )
+        torch.testing.assert_close(
+            G.compose_poses(T_b_a, G.invert_pose(T_b_a)), torch.eye(4, dtype=torch.float64).expand(3, 4, 4)
+        )
 
     @pytest.mark.parametrize("rotation", ["euler", "axis_angle"])
     def test_pose_vec_to_mat_gradcheck(self, rotation):
@@ -315,7 +337,10 @@ class TestImageTerms:
 
     def test_ssim_matches_loop_reference(self):
         g = torch.Generator().manual_seed(3)
-        x, y = torch.rand(2, 2, 5, 6, generator=g, dtype=torch.float64), torch.rand(2, 2, 5, 6, generator=g, dtype=torch.float64)
+        x, y = (
+            torch.rand(2, 2, 5, 6, generator=g, dtype=torch.float64),
+            torch.rand(2, 2, 5, 6, generator=g, dtype=torch.float64),
+        )
         torch.testing.assert_close(G.ssim(x, y), _ssim_reference(x, y))
         assert (G.ssim(x, y).abs() <= 1).all()
 
@@ -324,14 +349,17 @@ class TestImageTerms:
         ramp = G.pixel_grid(H, W, dtype=torch.float64)[:1][None]  # depth = u, slope 1 along x
         flat = torch.zeros(1, 3, H, W, dtype=torch.float64)
         assert G.edge_aware_smoothness(torch.full_like(ramp, 3.0), flat).item() == 0
-        torch.testing.assert_close(G.edge_aware_smoothness(ramp, flat, normalize=False), torch.tensor(1.0, dtype=torch.float64))
+        torch.testing.assert_close(
+            G.edge_aware_smoothness(ramp, flat, normalize=False), torch.tensor(1.0, dtype=torch.float64)
+        )
         # An image edge of height 2 over every column step: weight e^-2, squared e^-4.
         stripes = (ramp * 2).expand(1, 3, H, W)
         torch.testing.assert_close(
             G.edge_aware_smoothness(ramp, stripes, normalize=False), torch.tensor(math.exp(-4), dtype=torch.float64)
         )
         torch.testing.assert_close(
-            G.edge_aware_smoothness(ramp, stripes, squared=False, normalize=False), torch.tensor(math.exp(-2), dtype=torch.float64)
+            G.edge_aware_smoothness(ramp, stripes, squared=False, normalize=False),
+            torch.tensor(math.exp(-2), dtype=torch.float64),
         )
 
     def test_smoothness_normalised_is_scale_free(self):

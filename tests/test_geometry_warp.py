@@ -109,7 +109,9 @@ def visible_from(scene, X: torch.Tensor, K: torch.Tensor, T_cam_src: torch.Tenso
     uv = uvz[:, :2]
     depth_cam, _, _ = cast(scene, uv, K, T_cam_src)
     seen = (depth_cam - uvz[:, 2:]).abs() < 1e-6 * uvz[:, 2:]
-    inside = (uv[:, :1] >= margin) & (uv[:, :1] <= W - 1 - margin) & (uv[:, 1:] >= margin) & (uv[:, 1:] <= H - 1 - margin)
+    inside = (
+        (uv[:, :1] >= margin) & (uv[:, :1] <= W - 1 - margin) & (uv[:, 1:] >= margin) & (uv[:, 1:] <= H - 1 - margin)
+    )
     ok_cam = interior(render(scene, T_cam_src, K)[2])
     stencil = torch.ones_like(seen)
     for fx in (torch.floor, torch.ceil):
@@ -198,7 +200,9 @@ def test_integer_shift_moves_content_exactly(shift):
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-@pytest.mark.parametrize("scene, pose", [(FRONTO, SIDESTEP), (TILTED, SIDESTEP), (TILTED, FORWARD), (BOX_WALL, SIDESTEP)])
+@pytest.mark.parametrize(
+    "scene, pose", [(FRONTO, SIDESTEP), (TILTED, SIDESTEP), (TILTED, FORWARD), (BOX_WALL, SIDESTEP)]
+)
 def test_inverse_warp_reproduces_rendered_target(scene, pose, dtype):
     c = _scene_case(scene, pose)
     src, depth_tgt, T_src_tgt, K = (x.to(dtype) for x in (c.src, c.depth_tgt, G.invert_pose(c.T_tgt_src), c.K))
@@ -212,7 +216,10 @@ def test_inverse_warp_reproduces_rendered_target(scene, pose, dtype):
     assert err[2] < 2e-3, err
 
 
-@pytest.mark.parametrize("scene, pose, tol_px", [(FRONTO, SIDESTEP, 0.01), (TILTED, SIDESTEP, 0.08), (TILTED, FORWARD, 0.08), (BOX_WALL, SIDESTEP, 0.01)])
+@pytest.mark.parametrize(
+    "scene, pose, tol_px",
+    [(FRONTO, SIDESTEP, 0.01), (TILTED, SIDESTEP, 0.08), (TILTED, FORWARD, 0.08), (BOX_WALL, SIDESTEP, 0.01)],
+)
 @pytest.mark.parametrize("upscale", [1, 2])
 def test_forward_warp_reproduces_rendered_target(scene, pose, tol_px, upscale):
     # Error sources: the splatted depth is that of a point up to half a pixel away (exact on a
@@ -373,7 +380,11 @@ def test_forward_warp_matches_the_plain_composition(upscale):
 def test_batch_elements_do_not_mix():
     c = _scene_case(BOX_WALL, SIDESTEP)
     T2 = torch.cat([c.T_tgt_src, _pose(FORWARD)])
-    src2, depth2, K2 = torch.cat([c.src, c.src.flip(-1)]), torch.cat([c.depth_src, c.depth_src.flip(-1)]), c.K.expand(2, 3, 3)
+    src2, depth2, K2 = (
+        torch.cat([c.src, c.src.flip(-1)]),
+        torch.cat([c.depth_src, c.depth_src.flip(-1)]),
+        c.K.expand(2, 3, 3),
+    )
     batched = G.forward_warp(src2, depth2, T2, K2, 2)
     for b in range(2):
         single = G.forward_warp(src2[b : b + 1], depth2[b : b + 1], T2[b : b + 1], K2[b : b + 1], 2)

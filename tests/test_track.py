@@ -241,3 +241,13 @@ def test_frame_size_change_is_an_error():
     with pytest.raises(ValueError, match="10x10"):
         zero = np.zeros((12, 10, 2), np.float32)
         tracker.update(Detections.empty(12, 10), zero, zero)
+
+
+def test_tracked_sequence_stores_boxes_and_expands_frames():
+    scene = Scene(frames=6, boxes=[Box(CAR, x=5, y=10, w=30, h=16, vx=3), Box(PERSON, x=60, y=20, w=8, h=30)])
+    tracked = run(scene)
+    assert len(tracked) == 6 and len(tracked[1:3]) == 2
+    for t in range(6):
+        frame = tracked[t]
+        assert frame.masks.shape[1:] == (scene.height, scene.width)
+        assert tracked.labels(t) == list(zip(frame.track_ids.tolist(), frame.category_ids.tolist()))

@@ -62,7 +62,7 @@ def _run_options(f):
             "--occlusion", type=click.Choice(["instadm", "unflow"]), help="[preset: instadm] forward-backward rule"
         ),
         click.option("--tau", type=float, help="[preset: 0.5] IoU above which instances link"),
-        click.option("--max-lost", type=int, help="[preset: 5] frames a track may be unmatched and still re-link"),
+        click.option("--max-lost", type=int, help="[preset: 10] frames a track may be unmatched and still re-link"),
         click.option("--min-hits", type=int, help="[preset: 2] drop tracks matched in fewer frames"),
         click.option(
             "--motion/--no-motion",

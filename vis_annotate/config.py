@@ -50,7 +50,7 @@ class RunConfig:
     # occlusion + track
     occlusion: str = "instadm"
     tau: float = 0.5
-    max_lost: int = 5
+    max_lost: int = 10
     min_hits: int = 2
     motion: bool = True
     align_radius: int = 2

@@ -7,11 +7,14 @@ the dataset's own class ids (see :mod:`vis_annotate.classes`).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Detections", "TrackedInstances"]
+from vis_annotate.masks import BoxedMask
+
+__all__ = ["Detections", "TrackedInstances", "TrackedSequence"]
 
 
 def _check(masks: np.ndarray, *columns: np.ndarray) -> None:
@@ -85,3 +88,37 @@ class TrackedInstances:
 
     def __len__(self) -> int:
         return self.masks.shape[0]
+
+
+class TrackedSequence(Sequence[TrackedInstances]):
+    """The tracked frames of a sequence, stored as boxed masks and expanded one frame at a time
+    (a full-frame mask per object and frame would not fit in memory for long videos).
+
+    Args:
+        frames: per frame, ``(mask, track_id, category_id, score)`` of each instance.
+        height, width: frame size.
+    """
+
+    def __init__(self, frames: list[list[tuple[BoxedMask, int, int, float]]], height: int, width: int):
+        self._frames = frames
+        self.height, self.width = height, width
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def labels(self, t: int) -> list[tuple[int, int]]:
+        """``(track_id, category_id)`` of each instance of frame ``t``, without expanding masks."""
+        return [(tid, cat) for _, tid, cat, _ in self._frames[t]]
+
+    def __getitem__(self, t):  # noqa: ANN001 - int or slice, as Sequence defines it
+        if isinstance(t, slice):
+            return [self[i] for i in range(*t.indices(len(self)))]
+        items = self._frames[t]
+        if not items:
+            return TrackedInstances.empty(self.height, self.width)
+        return TrackedInstances(
+            masks=np.stack([m.full() for m, _, _, _ in items]),
+            track_ids=np.array([tid for _, tid, _, _ in items], dtype=np.int64),
+            category_ids=np.array([cat for _, _, cat, _ in items], dtype=np.int64),
+            scores=np.array([score for _, _, _, score in items], dtype=np.float32),
+        )

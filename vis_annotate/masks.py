@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-__all__ = ["DetectionIndex", "areas", "bbox", "centroids", "iou_matrix", "shift_mask", "remove_overlaps"]
+__all__ = ["BoxedMask", "DetectionIndex", "areas", "bbox", "centroids", "iou_matrix", "shift_mask", "remove_overlaps"]
 
 
 def areas(masks: np.ndarray) -> np.ndarray:
@@ -32,6 +33,39 @@ def bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
         return None
     cols = np.flatnonzero(mask[rows[0] : rows[-1] + 1].any(axis=0))
     return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
+@dataclass(frozen=True)
+class BoxedMask:
+    """A ``[H, W]`` binary mask kept as its bounding box and the crop inside it: memory grows with
+    the object, not the frame (a long sequence holds thousands of them).
+
+    Attributes:
+        box: ``(y0, y1, x0, x1)``, half-open, or None for an empty mask.
+        crop: ``[y1 - y0, x1 - x0]`` bool.
+        size: ``(H, W)`` of the full mask.
+    """
+
+    box: tuple[int, int, int, int] | None
+    crop: np.ndarray
+    size: tuple[int, int]
+
+    @classmethod
+    def of(cls, mask: np.ndarray) -> BoxedMask:
+        box = bbox(mask)
+        crop = mask[box[0] : box[1], box[2] : box[3]].copy() if box else np.zeros((0, 0), bool)
+        return cls(box, crop, (mask.shape[0], mask.shape[1]))
+
+    @property
+    def area(self) -> int:
+        return int(np.count_nonzero(self.crop))
+
+    def full(self) -> np.ndarray:
+        """The ``[H, W]`` bool mask."""
+        out = np.zeros(self.size, bool)
+        if self.box is not None:
+            out[self.box[0] : self.box[1], self.box[2] : self.box[3]] = self.crop
+        return out
 
 
 def _pairs(boxes_a: list, boxes_b: list):

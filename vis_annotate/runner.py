@@ -36,7 +36,7 @@ from vis_annotate import __version__
 from vis_annotate.classes import MOTS_CLASS_NAMES
 from vis_annotate.config import RunConfig
 from vis_annotate.flow import FlowMethod, build_flow
-from vis_annotate.instances import Detections, TrackedInstances
+from vis_annotate.instances import Detections, TrackedSequence
 from vis_annotate.occlusion import non_occluded
 from vis_annotate.sources import Sequence, build_source
 from vis_annotate.track import MaskTracker, TrackerConfig
@@ -374,12 +374,12 @@ def annotate_sequence(cfg: RunConfig, name: str) -> dict:
     return stats
 
 
-def _track_stats(tracked: list[TrackedInstances], cfg: RunConfig) -> dict:
+def _track_stats(tracked: TrackedSequence, cfg: RunConfig) -> dict:
     """Number of tracks (in all and per class) and their mean length in frames."""
     lengths: Counter[int] = Counter()
     classes: dict[int, str] = {}
-    for frame in tracked:
-        for tid, cat in zip(frame.track_ids.tolist(), frame.category_ids.tolist()):
+    for t in range(len(tracked)):
+        for tid, cat in tracked.labels(t):
             lengths[tid] += 1
             classes.setdefault(tid, MOTS_CLASS_NAMES.get(cfg.class_map[cat], str(cat)))
     return {

@@ -36,8 +36,8 @@ from scipy.optimize import linear_sum_assignment
 
 from vis_annotate.classes import DEFAULT_CLASS_MAP
 from vis_annotate.flow import warp_masks
-from vis_annotate.instances import Detections, TrackedInstances
-from vis_annotate.masks import DetectionIndex, areas, bbox, iou_matrix, remove_overlaps, shift_mask
+from vis_annotate.instances import Detections, TrackedSequence
+from vis_annotate.masks import BoxedMask, DetectionIndex, areas, bbox, iou_matrix, remove_overlaps, shift_mask
 
 __all__ = ["TrackerConfig", "MaskTracker", "track_sequence", "canonical_order", "suppress_duplicates"]
 
@@ -65,7 +65,7 @@ class TrackerConfig:
     """
 
     tau: float = 0.5
-    max_lost: int = 5
+    max_lost: int = 10
     min_hits: int = 2
     motion: bool = True
     fill_gaps: bool = True
@@ -89,7 +89,7 @@ class _Track:
     shape_c: np.ndarray
     velocity: np.ndarray | None = None  # [2] (x, y) pixels per frame; None until known
     confirmed: int = 0  # velocity updates from two whole observations (not from the flow)
-    observations: dict[int, tuple[np.ndarray, int, float]] = field(default_factory=dict)
+    observations: dict[int, tuple[BoxedMask, int, float]] = field(default_factory=dict)
     # frame -> (mask, COCO category, score)
 
 
@@ -202,7 +202,7 @@ class MaskTracker:
                 mask_c=c,
                 shape_c=c,
             )
-            track.observations[t] = (mask, int(dets.category_ids[di]), float(dets.scores[di]))
+            track.observations[t] = (BoxedMask.of(mask), int(dets.category_ids[di]), float(dets.scores[di]))
             self._next_uid += 1
             self._tracks.append(track)
 
@@ -339,58 +339,49 @@ class MaskTracker:
         track.mask, track.mask_c = mask, c
         track.carried = mask
         track.last_frame = t
-        track.observations[t] = (mask, int(dets.category_ids[di]), float(dets.scores[di]))
+        track.observations[t] = (BoxedMask.of(mask), int(dets.category_ids[di]), float(dets.scores[di]))
 
-    def finish(self) -> list[TrackedInstances]:
+    def finish(self) -> TrackedSequence:
         """The tracked sequence: one :class:`TrackedInstances` per frame given to :meth:`update`."""
         if self._shape is None:
-            return []
+            return TrackedSequence([], 0, 0)
         tracks = [tr for tr in self._finished + self._tracks if len(tr.observations) >= self.config.min_hits]
-        n_frames = self._frame + 1
         h, w = self._shape
-        per_frame: list[list[tuple[_Track, np.ndarray, bool]]] = [[] for _ in range(n_frames)]
+        # (track, mask, observed?) per frame; interpolated masks only fill what observed ones leave.
+        per_frame: list[list[tuple[_Track, BoxedMask, bool]]] = [[] for _ in range(self._frame + 1)]
         for track in tracks:
             for t, (mask, _, _) in track.observations.items():
                 per_frame[t].append((track, mask, True))
             if self.config.fill_gaps:
                 for t, mask in _interpolate_gaps(track):
-                    per_frame[t].append((track, mask, False))
+                    per_frame[t].append((track, BoxedMask.of(mask), False))
 
-        # Observed masks take their pixels first; interpolated ones fill what is left.
-        frames_masks: list[list[tuple[_Track, np.ndarray]]] = []
+        disjoint: list[list[tuple[_Track, BoxedMask]]] = []
+        max_area: dict[int, int] = {}
         for items in per_frame:
-            if not items:
-                frames_masks.append([])
-                continue
-            stack = np.stack([m for _, m, _ in items])
-            priority = np.array([(2.0 if obs else 1.0) + areas(m[None])[0] * 1e-9 for _, m, obs in items])
-            disjoint = remove_overlaps(stack, priority)
-            frames_masks.append([(tr, m) for (tr, _, _), m in zip(items, disjoint) if m.any()])
+            kept = []
+            if items:
+                priority = [(2.0 if observed else 1.0) + m.area * 1e-9 for _, m, observed in items]
+                masks = remove_overlaps(np.stack([m.full() for _, m, _ in items]), np.array(priority))
+                for (track, _, _), mask in zip(items, masks):
+                    boxed = BoxedMask.of(mask)
+                    if boxed.box is not None:
+                        kept.append((track, boxed))
+                        max_area[track.uid] = max(max_area.get(track.uid, 0), boxed.area)
+            disjoint.append(kept)
 
         # Track ids by size: the largest maximum area first; ties by first frame, then creation.
-        max_area: dict[int, int] = {}
-        for items in frames_masks:
-            for tr, m in items:
-                max_area[tr.uid] = max(max_area.get(tr.uid, 0), int(m.sum()))
-        live = [tr for tr in tracks if tr.uid in max_area]
-        live.sort(key=lambda tr: (-max_area[tr.uid], min(tr.observations), tr.uid))
+        live = sorted(
+            (tr for tr in tracks if tr.uid in max_area),
+            key=lambda tr: (-max_area[tr.uid], min(tr.observations), tr.uid),
+        )
         new_id = {tr.uid: i + 1 for i, tr in enumerate(live)}
         category = {tr.uid: _track_category(tr) for tr in live}
-
-        out = []
-        for t, items in enumerate(frames_masks):
-            if not items:
-                out.append(TrackedInstances.empty(h, w))
-                continue
-            out.append(
-                TrackedInstances(
-                    masks=np.stack([m for _, m in items]),
-                    track_ids=np.array([new_id[tr.uid] for tr, _ in items], dtype=np.int64),
-                    category_ids=np.array([category[tr.uid] for tr, _ in items], dtype=np.int64),
-                    scores=np.array([_nearest_score(tr, t) for tr, _ in items], dtype=np.float32),
-                )
-            )
-        return out
+        frames = [
+            [(mask, new_id[tr.uid], category[tr.uid], _nearest_score(tr, t)) for tr, mask in items]
+            for t, items in enumerate(disjoint)
+        ]
+        return TrackedSequence(frames, h, w)
 
 
 def _nearest_score(track: _Track, t: int) -> float:
@@ -414,7 +405,7 @@ def _interpolate_gaps(track: _Track) -> Iterator[tuple[int, np.ndarray]]:
     for t0, t1 in zip(frames, frames[1:]):
         if t1 - t0 < 2:
             continue
-        m0, m1 = track.observations[t0][0], track.observations[t1][0]
+        m0, m1 = track.observations[t0][0].full(), track.observations[t1][0].full()
         c0, c1 = _centroid(m0), _centroid(m1)
         for t in range(t0 + 1, t1):
             s = (t - t0) / (t1 - t0)
@@ -428,7 +419,7 @@ def track_sequence(
     flows: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray | None]],
     config: TrackerConfig = TrackerConfig(),
     class_map: Mapping[int, int] = DEFAULT_CLASS_MAP,
-) -> list[TrackedInstances]:
+) -> TrackedSequence:
     """Track a whole sequence held in memory.
 
     Args:
