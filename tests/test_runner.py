@@ -222,3 +222,24 @@ def test_rerun_after_frames_are_removed_leaves_no_stale_files(synth, tmp_path):
     for sub, n in (("image", FRAMES - 1), ("segmentation", FRAMES - 1), ("flow_f", FRAMES - 2), ("flow_b", FRAMES - 2)):
         files = [p for p in (out / sub / "seq0000").iterdir() if p.suffix != ".txt"]
         assert len(files) == n, sub
+
+
+def test_demo_runs_twice_in_the_same_folder(tmp_path):
+    runner = CliRunner()
+    args = ["demo", "--out", str(tmp_path / "demo"), "--sequences", "1", "--frames", "8"]
+    for _ in range(2):
+        result = runner.invoke(main, args)
+        assert result.exit_code == 0, result.output
+        assert "HOTA" in result.output and "dataset written" in result.output
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", ["noisy", "fast"])
+def test_full_size_synthetic_sets_meet_the_bar(tmp_path, preset):
+    """The command line's defaults on 832x256 sets of a seed not used to choose them."""
+    data = tmp_path / preset
+    generate(data, preset=preset, sequences=3, frames=40, seed=7)
+    out = tmp_path / "out"
+    run(resolve_config("folder", data / "input", out, detections=str(data / "detections.json")), progress=False)
+    avg = evaluate_mots(data / "gt", out / "mots")["average"]
+    assert avg["AssA"] > 0.78 and avg["IDF1"] > 0.86, avg

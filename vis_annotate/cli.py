@@ -202,12 +202,22 @@ def evaluate(gt_dir, results_dir, as_json) -> None:
 @click.option("--height", type=int, default=256, show_default=True)
 @click.option("--width", type=int, default=832, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
-def synth(out, preset, sequences, frames, height, width, seed) -> None:
+@click.option("--overwrite", is_flag=True, help="replace a synthetic set already in OUT")
+def synth(out, preset, sequences, frames, height, width, seed, overwrite) -> None:
     """Write synthetic moving-rectangle videos with ground truth: OUT/input, OUT/detections.json, OUT/gt."""
     from vis_annotate.synth import generate
 
     try:
-        generate(Path(out), preset=preset, sequences=sequences, frames=frames, height=height, width=width, seed=seed)
+        generate(
+            Path(out),
+            preset=preset,
+            sequences=sequences,
+            frames=frames,
+            height=height,
+            width=width,
+            seed=seed,
+            overwrite=overwrite,
+        )
     except ValueError as e:
         raise UserError(str(e)) from None
     click.echo(f"wrote {sequences} sequence(s) of {frames} frames to {out} ({preset})")
@@ -216,15 +226,17 @@ def synth(out, preset, sequences, frames, height, width, seed) -> None:
 @main.command(epilog=EXAMPLES)
 @click.option("--out", default="demo", show_default=True, type=click.Path(file_okay=False), help="working folder")
 @click.option("--preset", default="noisy", show_default=True, help="synthetic scene preset")
+@click.option("--sequences", type=int, default=3, show_default=True)
+@click.option("--frames", type=int, default=40, show_default=True)
 @click.option("--jobs", type=int, default=1, show_default=True)
-def demo(out, preset, jobs) -> None:
+def demo(out, preset, sequences, frames, jobs) -> None:
     """Synthesise videos, annotate them, and score the tracks against the ground truth."""
     from vis_annotate import runner
     from vis_annotate.evaluate import evaluate_mots, format_scores
     from vis_annotate.synth import generate
 
     root = Path(out)
-    generate(root / "synth", preset=preset)
+    generate(root / "synth", preset=preset, sequences=sequences, frames=frames, overwrite=True)
     cfg = _config(
         "synthetic", root / "synth" / "input", root / "dataset", detections=str(root / "synth" / "detections.json")
     )
