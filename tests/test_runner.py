@@ -243,3 +243,29 @@ def test_full_size_synthetic_sets_meet_the_bar(tmp_path, preset):
     run(resolve_config("folder", data / "input", out, detections=str(data / "detections.json")), progress=False)
     avg = evaluate_mots(data / "gt", out / "mots")["average"]
     assert avg["AssA"] > 0.78 and avg["IDF1"] > 0.86, avg
+
+
+@pytest.mark.slow
+def test_run_with_maskrcnn_and_raft_from_local_weights(tmp_path):
+    """The model path end to end (random weights made here: no download; the masks mean nothing)."""
+    import torch
+    from torchvision.models.detection import maskrcnn_resnet50_fpn
+    from torchvision.models.optical_flow import raft_small
+
+    torch.manual_seed(0)
+    seg_w, raft_w = tmp_path / "maskrcnn.pth", tmp_path / "raft.pth"
+    torch.save(maskrcnn_resnet50_fpn(weights=None, weights_backbone=None, num_classes=91).state_dict(), seg_w)
+    torch.save(raft_small(weights=None).state_dict(), raft_w)
+    data = tmp_path / "synth"
+    generate(data, preset="clean", sequences=1, frames=3, height=128, width=320, seed=1)
+    out = tmp_path / "out"
+    result = CliRunner().invoke(
+        main,
+        ["run", "--dataset", "kitti", "--input", str(data / "input"), "--output", str(out),
+         "--height", "128", "--width", "320", "--segmenter-model", "v1", "--segmenter-weights", str(seg_w),
+         "--raft-model", "raft_small", "--raft-weights", str(raft_w), "--raft-iters", "2"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert len(list((out / "flow_f" / "seq0000").glob("*.flo"))) == 2
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert {"torch", "torchvision"} <= set(manifest["versions"])

@@ -46,6 +46,9 @@ def _run_options(f):
             "--detections", type=click.Path(dir_okay=False), help="COCO JSON of detections (segmenter coco-json)"
         ),
         click.option("--segmenter", type=click.Choice(["coco-json", "maskrcnn"]), help="[preset] instance segmenter"),
+        click.option(
+            "--segmenter-model", type=click.Choice(["v1", "v2"]), help="[preset: v2] Mask R-CNN ResNet-50 FPN"
+        ),
         click.option("--segmenter-weights", type=click.Path(dir_okay=False), help="Mask R-CNN state_dict file"),
         click.option("--min-score", type=float, help="[preset: 0.5] drop detections scored below"),
         click.option("--height", type=int, help="resize frames to this height (with --width); intrinsics follow"),
@@ -56,6 +59,7 @@ def _run_options(f):
             type=click.Choice(["ultrafast", "fast", "medium"]),
             help="[preset: medium] DIS speed/quality",
         ),
+        click.option("--raft-model", type=click.Choice(["raft_large", "raft_small"]), help="[preset: raft_large]"),
         click.option("--raft-weights", type=click.Path(dir_okay=False), help="RAFT state_dict file"),
         click.option("--raft-iters", type=int, help="[preset: 12] RAFT refinement iterations"),
         click.option(
