@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from official_loader import associate_like_official, load_scene_like_official
 
 from vis_annotate.cli import main
 from vis_annotate.config import resolve_config
@@ -72,6 +73,21 @@ def test_writes_the_insta_dm_contract(synth, dataset):
     manifest = json.loads((dataset / "manifest.json").read_text())
     assert sorted(manifest["sequences"]) == names and manifest["config"]["tau"] == 0.5
     assert manifest["totals"]["frames"] == 3 * FRAMES
+
+
+def test_the_official_loader_reads_every_train_sample_and_links_instances(dataset):
+    linked = pairs = 0
+    for split in ("train.txt", "val.txt"):
+        for scene in load_scene_like_official(dataset, split):
+            n = len(scene["images"])
+            assert len(scene["segs"]) == n and len(scene["flow_f"]) == len(scene["flow_b"]) == n - 1
+            np.testing.assert_allclose(scene["K"], np.loadtxt(dataset / "image" / scene["name"] / "cam.txt"))
+            for t in range(n - 1):
+                s0, s1 = scene["segs"][t], scene["segs"][t + 1]
+                if len(s0) > 1 and len(s1) > 1:
+                    pairs += 1
+                    linked += associate_like_official(s0, s1, scene["flow_f"][t], scene["flow_b"][t]) > 0
+    assert pairs > 0 and linked / pairs > 0.9
 
 
 def test_mots_and_youtube_vis_agree_with_instance_maps(dataset):
@@ -163,9 +179,13 @@ def test_parse_shard(monkeypatch):
     for bad in ("4/4", "x/2", "1"):
         with pytest.raises(ValueError, match="--shard"):
             parse_shard(bad)
-    monkeypatch.setenv("SLURM_ARRAY_TASK_ID", "2")
+    monkeypatch.setenv("SLURM_ARRAY_TASK_ID", "3")  # sbatch --array=1-3: the last task
+    monkeypatch.setenv("SLURM_ARRAY_TASK_MIN", "1")
     monkeypatch.setenv("SLURM_ARRAY_TASK_COUNT", "3")
     assert parse_shard(None) == (2, 3)
+    monkeypatch.setenv("SLURM_ARRAY_TASK_STEP", "2")
+    with pytest.raises(ValueError, match="step"):
+        parse_shard(None)
 
 
 def test_cli_run_evaluate_and_errors(synth, tmp_path):
@@ -211,17 +231,49 @@ def test_noisy_videos_meet_the_tracking_bar(tmp_path):
     assert avg["AssA"] > 0.7 and avg["IDF1"] > 0.75, avg
 
 
-def test_rerun_after_frames_are_removed_leaves_no_stale_files(synth, tmp_path):
+def test_rerun_after_a_frame_is_removed_matches_a_fresh_run(synth, tmp_path):
     data = tmp_path / "input"
     shutil.copytree(synth / "input", data)
+    cfg = resolve_config("folder", data, tmp_path / "out", detections=str(synth / "detections.json"))
+    run(cfg, progress=False)
+    (data / "seq0000" / "000004.png").unlink()  # a middle frame: the flows around it change
+    again = run(cfg, progress=False)
+    assert again.done == ["seq0000"]
+    fresh = tmp_path / "fresh"
+    run(resolve_config("folder", data, fresh, detections=str(synth / "detections.json")), progress=False)
+    for sub in ("image", "segmentation", "flow_f", "flow_b", "instances"):
+        names = sorted(p.name for p in (fresh / sub / "seq0000").iterdir())
+        assert sorted(p.name for p in (tmp_path / "out" / sub / "seq0000").iterdir()) == names, sub
+        if sub in ("flow_f", "flow_b", "segmentation"):
+            for name in names:
+                a = (tmp_path / "out" / sub / "seq0000" / name).read_bytes()
+                assert a == (fresh / sub / "seq0000" / name).read_bytes(), f"{sub}/{name}"
+
+
+def test_force_recomputes_flows_and_other_files_stay(synth, dataset, tmp_path):
     out = tmp_path / "out"
-    cfg = resolve_config("folder", data, out, detections=str(synth / "detections.json"))
-    run(cfg, progress=False)
-    (data / "seq0000" / f"{FRAMES - 1:06d}.png").unlink()
-    run(cfg, progress=False)
-    for sub, n in (("image", FRAMES - 1), ("segmentation", FRAMES - 1), ("flow_f", FRAMES - 2), ("flow_b", FRAMES - 2)):
-        files = [p for p in (out / sub / "seq0000").iterdir() if p.suffix != ".txt"]
-        assert len(files) == n, sub
+    shutil.copytree(dataset, out)
+    depth = out / "image" / "seq0000" / "000000.npy"  # ground-truth depth as KITTI val scenes keep it
+    np.save(depth, np.ones((2, 2)))
+    summary = run(config(synth, out), force=True, progress=False)
+    assert len(summary.done) == 3 and depth.is_file()
+    assert not json.loads((out / STATE / "seq0000" / "done.json").read_text())["flow_cached"]
+
+
+def test_setup_errors_stop_before_any_sequence(synth, tmp_path):
+    wrong = tmp_path / "d.json"
+    data = json.loads((synth / "detections.json").read_text())
+    for img in data["images"]:
+        img["file_name"] = img["file_name"].replace("/", "_")  # not <seq>/<frame file>
+    wrong.write_text(json.dumps(data))
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match="no image entry matches.*seq0000/000000.png"):
+        run(resolve_config("folder", synth / "input", out, detections=str(wrong)), progress=False)
+    assert not (out / "train.txt").exists()
+    result = CliRunner().invoke(
+        main, ["run", "--input", str(synth / "input"), "--output", str(out), "--detections", str(tmp_path / "no.json")]
+    )
+    assert result.exit_code == 2 and "does not exist" in result.output
 
 
 def test_demo_runs_twice_in_the_same_folder(tmp_path):

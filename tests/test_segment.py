@@ -9,7 +9,7 @@ import pytest
 from pycocotools import mask as mask_utils
 
 from vis_annotate import rle
-from vis_annotate.segment import CocoJsonDetections, MaskRCNNSegmenter, build_segmenter
+from vis_annotate.segment import CocoJsonDetections, MaskRCNNSegmenter
 
 H, W = 24, 32
 
@@ -79,6 +79,15 @@ def test_frames_absent_from_the_file_have_no_detections(tmp_path):
             "unknown image_id 3",
         ),
         ('{"images": [], "annotations": [{"id": 5}]}', "lacks image_id"),
+        (
+            '{"images": [{"id": 1, "file_name": "s/a.png"}, {"id": 2, "file_name": "s/a.png"}], "annotations": []}',
+            "twice",
+        ),
+        (
+            '{"images": [{"id": 1, "file_name": "s/a.png"}], '
+            '"annotations": [{"id": 5, "image_id": 1, "category_id": "car", "segmentation": []}]}',
+            "category_id must be an integer",
+        ),
     ],
 )
 def test_malformed_files_name_the_file(tmp_path, content, message):
@@ -102,11 +111,9 @@ def test_mask_size_must_match_the_image_entry(tmp_path):
         CocoJsonDetections(write_json(tmp_path / "d.json", anns))("seq", "000000.png", H, W)
 
 
-def test_missing_file_and_missing_option():
+def test_missing_file():
     with pytest.raises(FileNotFoundError, match="does not exist"):
         CocoJsonDetections("/nonexistent/d.json")
-    with pytest.raises(ValueError, match="--detections"):
-        build_segmenter("coco-json")
 
 
 def test_maskrcnn_loads_a_local_state_dict_and_keeps_moving_classes(tmp_path):

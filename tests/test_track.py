@@ -7,7 +7,7 @@ import pytest
 from scenes import Box, Scene, id_of
 
 from vis_annotate.instances import Detections
-from vis_annotate.track import MaskTracker, TrackerConfig, canonical_order, track_sequence
+from vis_annotate.track import MaskTracker, TrackerConfig, canonical_order, match, track_sequence
 
 PERSON, CAR = 1, 3
 
@@ -162,22 +162,16 @@ def test_result_does_not_depend_on_detection_order():
         np.testing.assert_array_equal(fa.masks[oa], fb.masks[ob])
 
 
-def test_hungarian_beats_greedy_order():
-    # Track A's prediction overlaps detections 1 and 2, track B's only detection 2: the optimal
-    # assignment links A-1 and B-2 whatever the order of the detections.
-    h, w = 20, 60
-    m = lambda x0, x1: np.pad(np.ones((10, x1 - x0), bool), ((5, 5), (x0, w - x1)))  # noqa: E731
-    tracker = MaskTracker(TrackerConfig(motion=False))
-    zero = np.zeros((h, w, 2), np.float32)
-    first = Detections(np.stack([m(0, 20), m(22, 40)]), np.array([CAR, CAR]), np.array([0.9, 0.9], np.float32))
-    tracker.update(first)
-    second = Detections(np.stack([m(23, 40), m(2, 20)]), np.array([CAR, CAR]), np.array([0.9, 0.9], np.float32))
-    tracker.update(second, zero, zero)
-    tracked = tracker.finish()
-    first_ids = {id_of(tracked[0], mk) for mk in first.masks}
-    assert id_of(tracked[1], m(2, 20)) == id_of(tracked[0], m(0, 20))
-    assert id_of(tracked[1], m(23, 40)) == id_of(tracked[0], m(22, 40))
-    assert len(first_ids) == 2
+def test_assignment_is_optimal_where_greedy_is_not():
+    # Greedy takes (0, 0) = 0.9 first and leaves row 1 without a partner; the optimal assignment
+    # pairs (0, 1) and (1, 0), in whatever order rows and columns come.
+    affinity = np.array([[0.9, 0.8], [0.85, 0.0]])
+    assert sorted(zip(*match(affinity, 0.5))) == [(0, 1), (1, 0)]
+    assert sorted(zip(*match(affinity[::-1], 0.5))) == [(0, 0), (1, 1)]
+    assert sorted(zip(*match(affinity[:, ::-1], 0.5))) == [(0, 0), (1, 1)]
+    # Pairs at or below tau never match, and ties go to the tie-break.
+    assert match(np.array([[0.5, 0.2]]), 0.5) == ([], [])
+    assert match(np.array([[0.7], [0.7]]), 0.5, tie_break=np.array([0.0, 1.0])) == ([1], [0])
 
 
 def test_output_masks_never_overlap_and_ids_unique():

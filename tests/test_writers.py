@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from official_loader import load_scene_like_official
 from pycocotools import mask as mask_utils
 
 from vis_annotate.instances import TrackedInstances
@@ -321,46 +322,6 @@ class TestSplit:
 
 
 # --------------------------------------------------------------------------- the official loader
-
-
-def read_flo(path: Path) -> np.ndarray:
-    """Middlebury .flo reader written from the format description, as ``[2, H, W]`` (the loader's layout)."""
-    with open(path, "rb") as f:
-        assert np.fromfile(f, "<f4", 1)[0] == 202021.25, f"{path}: bad tag"
-        w, h = np.fromfile(f, "<i4", 2)
-        data = np.fromfile(f, "<f4", 2 * w * h)
-    assert data.size == 2 * w * h, f"{path}: truncated"
-    return data.reshape(h, w, 2).transpose(2, 0, 1)
-
-
-def load_scene_like_official(root: Path, split_file: str) -> list[dict]:
-    """What ``SequenceFolder.crawl_folders`` + ``__getitem__`` (Insta-DM) read, in numpy."""
-    scenes = []
-    with open(root / split_file) as f:
-        names = [line[:-1] for line in f]
-    for name in names:
-        image = root / "image" / name
-        K = np.genfromtxt(image / "cam.txt").astype(np.float32).reshape((3, 3))
-        imgs = sorted(image.glob("*.jpg"))
-        flof = sorted((root / "flow_f" / name).glob("*.flo"))
-        flob = sorted((root / "flow_b" / name).glob("*.flo"))
-        segm = sorted((root / "segmentation" / name).glob("*.npy"))
-        segs = []
-        for path in segm:
-            seg = np.load(path).astype(np.float32)
-            order = np.concatenate([[0], np.argsort(-seg.sum(axis=(1, 2)), kind="stable")[:-1]])
-            segs.append(seg[order])
-        scenes.append(
-            {
-                "name": name,
-                "K": K,
-                "images": [cv2.imread(str(p)).astype(np.float32) for p in imgs],
-                "flow_f": [read_flo(p) for p in flof],
-                "flow_b": [read_flo(p) for p in flob],
-                "segs": segs,
-            }
-        )
-    return scenes
 
 
 def test_dataset_reads_like_the_official_loader(tmp_path):

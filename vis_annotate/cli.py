@@ -127,9 +127,14 @@ def run(jobs, shard, force, fail_fast, dry_run, **kw) -> None:
         )
     except (ValueError, FileNotFoundError) as e:
         raise UserError(str(e)) from None
+    if summary.merged:
+        outcome = "dataset files written"
+    elif summary.done or summary.skipped:
+        outcome = "other shards pending, dataset files not written yet"
+    else:
+        outcome = "no sequence done, dataset files not written"
     click.echo(
-        f"{len(summary.done)} annotated, {len(summary.skipped)} already done, {len(summary.failed)} failed"
-        + ("; dataset files written" if summary.merged else "; other shards pending, dataset files not written yet")
+        f"{len(summary.done)} annotated, {len(summary.skipped)} already done, {len(summary.failed)} failed; {outcome}"
     )
     for name in summary.failed:
         click.echo(f"  failed: {name} (see {Path(cfg.output) / runner.STATE / name / 'failed.json'})", err=True)
@@ -200,7 +205,7 @@ def evaluate(gt_dir, results_dir, as_json) -> None:
 
 @main.command(epilog=EXAMPLES)
 @click.argument("out", type=click.Path(file_okay=False))
-@click.option("--preset", default="noisy", show_default=True, help="scene preset: clean, noisy, fast")
+@click.option("--preset", default="noisy", show_default=True, help="scene preset: clean, noisy, fast, crowded")
 @click.option("--sequences", type=int, default=3, show_default=True)
 @click.option("--frames", type=int, default=40, show_default=True)
 @click.option("--height", type=int, default=256, show_default=True)
@@ -248,7 +253,10 @@ def demo(out, preset, sequences, frames, jobs) -> None:
     if summary.failed:
         raise UserError(f"sequences failed: {summary.failed} (see {root / 'dataset' / runner.STATE})")
     click.echo(f"dataset written to {root / 'dataset'}")
-    click.echo(format_scores(evaluate_mots(root / "synth" / "gt", root / "dataset" / "mots")))
+    try:
+        click.echo(format_scores(evaluate_mots(root / "synth" / "gt", root / "dataset" / "mots")))
+    except ImportError as e:
+        raise UserError(str(e)) from None
 
 
 @main.command()

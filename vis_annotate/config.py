@@ -76,24 +76,36 @@ class RunConfig:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
-    def digest(self, *keys: str) -> str:
-        """A short hash of the given fields (all when none): equal digests mean equal outputs."""
-        d = self.to_dict()
-        chosen = {k: d[k] for k in (keys or sorted(d)) if k not in ("output", "jobs")}
-        return hashlib.sha1(json.dumps(chosen, sort_keys=True, default=str).encode()).hexdigest()[:12]
+    def sequence_digest(self) -> str:
+        """A short hash of the fields that decide a sequence's files (equal digests, equal files).
 
-    # What each stage's output depends on; a cached stage is reused when its digest matches.
-    FLOW_KEYS = (
-        "input",
-        "height",
-        "width",
-        "flow",
-        "dis_preset",
-        "raft_model",
-        "raft_weights",
-        "raft_weights_name",
-        "raft_iters",
-    )
+        Left out: where the data lives (``input``, ``output``, ``detections``: shards may mount a shared file
+        system at different paths; the input files are hashed separately), the preset's name, the
+        dataset-wide ``val_fraction`` (only :func:`~vis_annotate.runner.merge` uses it), and the
+        options of stages this run does not use.
+        """
+        return _digest(
+            self, set(self.to_dict()) - self._unused() - {"input", "output", "detections", "dataset", "val_fraction"}
+        )
+
+    def flow_digest(self) -> str:
+        """A short hash of the fields that decide the flows."""
+        return _digest(self, {"height", "width", "flow", *self._FLOW_KEYS[self.flow]})
+
+    _FLOW_KEYS = {"dis": ("dis_preset",), "raft": ("raft_model", "raft_weights", "raft_weights_name", "raft_iters")}
+
+    def _unused(self) -> set[str]:
+        unused = {k for method, keys in self._FLOW_KEYS.items() if method != self.flow for k in keys}
+        if self.segmenter == "coco-json":
+            unused |= {"segmenter_model", "segmenter_weights"}
+        else:
+            unused.add("detections")
+        return unused
+
+
+def _digest(cfg: RunConfig, keys: set[str]) -> str:
+    d = cfg.to_dict()
+    return hashlib.sha1(json.dumps({k: d[k] for k in sorted(keys)}, default=str).encode()).hexdigest()[:12]
 
 
 def preset_names() -> list[str]:

@@ -8,22 +8,12 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["BoxedMask", "DetectionIndex", "areas", "bbox", "centroids", "iou_matrix", "shift_mask", "remove_overlaps"]
+__all__ = ["BoxedMask", "DetectionIndex", "areas", "bbox", "iou_matrix", "shift_mask", "remove_overlaps"]
 
 
 def areas(masks: np.ndarray) -> np.ndarray:
     """``[N]`` pixel counts of ``[N, H, W]`` masks."""
     return np.array([np.count_nonzero(m) for m in masks], dtype=np.int64)
-
-
-def centroids(masks: np.ndarray) -> np.ndarray:
-    """``[N, 2]`` (x, y) centroids in pixels; NaN for empty masks."""
-    out = np.full((len(masks), 2), np.nan)
-    for i, m in enumerate(masks):
-        ys, xs = np.nonzero(m)
-        if len(xs):
-            out[i] = xs.mean(), ys.mean()
-    return out
 
 
 def bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:

@@ -20,7 +20,6 @@ import json
 import logging
 import os
 import platform
-import sys
 import threading
 import time
 import traceback
@@ -64,13 +63,16 @@ class RunSummary:
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
-    """``"K/N"`` -> (K, N), 0 <= K < N. None reads SLURM_ARRAY_TASK_ID / SLURM_ARRAY_TASK_COUNT,
-    else (0, 1)."""
+    """``"K/N"`` -> (K, N), 0 <= K < N. None reads a SLURM job array (``--array=A-B``, step 1:
+    K = SLURM_ARRAY_TASK_ID - SLURM_ARRAY_TASK_MIN, N = SLURM_ARRAY_TASK_COUNT), else (0, 1)."""
     if text is None:
-        if "SLURM_ARRAY_TASK_ID" in os.environ and "SLURM_ARRAY_TASK_COUNT" in os.environ:
-            text = f"{os.environ['SLURM_ARRAY_TASK_ID']}/{os.environ['SLURM_ARRAY_TASK_COUNT']}"
-        else:
+        env = os.environ
+        if "SLURM_ARRAY_TASK_ID" not in env or "SLURM_ARRAY_TASK_COUNT" not in env:
             return 0, 1
+        if env.get("SLURM_ARRAY_TASK_STEP", "1") != "1":
+            raise ValueError("a SLURM job array with a step other than 1: pass --shard K/N explicitly")
+        k = int(env["SLURM_ARRAY_TASK_ID"]) - int(env.get("SLURM_ARRAY_TASK_MIN", "0"))
+        text = f"{k}/{env['SLURM_ARRAY_TASK_COUNT']}"
     try:
         k, n = (int(x) for x in text.split("/"))
     except ValueError:
@@ -89,27 +91,44 @@ def plan(cfg: RunConfig, shard: tuple[int, int] = (0, 1), force: bool = False) -
     source = build_source(cfg.reader, cfg.input, height=cfg.height, width=cfg.width)
     todo, done = [], []
     for name in source.names()[shard[0] :: shard[1]]:
-        (done if not force and _is_done(cfg, source.sequence(name)) else todo).append(name)
+        (done if not force and _is_done(cfg, _sequence_or_none(source, name)) else todo).append(name)
     return todo, done
+
+
+def _sequence_or_none(source, name: str) -> Sequence | None:
+    """The sequence, or None when it cannot even be listed (a bad cam.txt): annotating it will
+    then fail and record why, without stopping the other sequences."""
+    try:
+        return source.sequence(name)
+    except ValueError:
+        return None
+
+
+def _frames_digest(seq: Sequence) -> str:
+    """A hash of a sequence's frame files: names, sizes and modification times."""
+    parts = [(p.name, st.st_size, st.st_mtime_ns) for p in seq.frames for st in [p.stat()]]
+    return hashlib.sha1(json.dumps(parts).encode()).hexdigest()[:12]
 
 
 def _input_digest(cfg: RunConfig, seq: Sequence) -> str:
     """A hash of what a sequence's outputs are made from besides the configuration: its frame
-    files (names and sizes) and the detections file (size and modification time)."""
-    parts = [(p.name, p.stat().st_size) for p in seq.frames]
-    if cfg.detections:
+    files and the detections file (size and modification time)."""
+    parts = [_frames_digest(seq)]
+    if cfg.segmenter == "coco-json" and cfg.detections:
         st = Path(cfg.detections).stat()
-        parts.append((st.st_size, st.st_mtime_ns))
+        parts += [st.st_size, st.st_mtime_ns]
     return hashlib.sha1(json.dumps(parts).encode()).hexdigest()[:12]
 
 
-def _is_done(cfg: RunConfig, seq: Sequence) -> bool:
+def _is_done(cfg: RunConfig, seq: Sequence | None) -> bool:
     """Whether the sequence was annotated with this configuration from these inputs."""
+    if seq is None:
+        return False
     marker = _state(Path(cfg.output), seq.name) / "done.json"
     if not marker.is_file():
         return False
     done = json.loads(marker.read_text())
-    return done.get("config") == cfg.digest() and done.get("inputs") == _input_digest(cfg, seq)
+    return done.get("config") == cfg.sequence_digest() and done.get("inputs") == _input_digest(cfg, seq)
 
 
 def run(
@@ -128,6 +147,8 @@ def run(
     todo, skipped = plan(cfg, shard, force)
     if skipped:
         log.info("%d sequence(s) already done with this configuration: skipped", len(skipped))
+    if todo:
+        _check_setup(cfg, todo)
 
     done: list[str] = []
     failed: list[str] = []
@@ -135,16 +156,44 @@ def run(
         from joblib import Parallel, delayed
 
         results = Parallel(n_jobs=min(jobs, len(todo)), return_as="generator")(
-            delayed(_in_worker)(cfg, name, fail_fast) for name in todo
+            delayed(_in_worker)(cfg, name, fail_fast, force) for name in todo
         )
         for name, ok in _progress(zip(todo, results), len(todo), progress):
             (done if ok else failed).append(name)
     else:
         for name in _progress(todo, len(todo), progress):
-            (done if _guarded(cfg, name, fail_fast) else failed).append(name)
+            (done if _guarded(cfg, name, fail_fast, force) else failed).append(name)
 
     merged = merge(cfg)
     return RunSummary(done=done, skipped=skipped, failed=failed, merged=merged)
+
+
+def _check_setup(cfg: RunConfig, names: list[str]) -> None:
+    """Fail before any sequence starts on what would fail them all: models or weights that do not
+    load, a detections file that does not parse or names none of the input's frames.
+
+    Raises:
+        ValueError, FileNotFoundError: with the file and what is wrong.
+    """
+    _flow(cfg)
+    _segmenter(cfg)
+    if cfg.segmenter != "coco-json":
+        return
+    imported = _per_process("detections", cfg, _load_detections)
+    source = build_source(cfg.reader, cfg.input, height=cfg.height, width=cfg.width)
+    unmatched = []
+    for name in names:
+        seq = _sequence_or_none(source, name)
+        if seq is not None and not any(imported.has(name, p.name) for p in seq.frames):
+            unmatched.append(seq)
+    if len(unmatched) == len(names):
+        example = unmatched[0]
+        raise ValueError(
+            f"{cfg.detections}: no image entry matches a frame of the input: expected file_name like "
+            f"'{example.name}/{example.frames[0].name}', found e.g. {imported.example_names(3)}"
+        )
+    for seq in unmatched:
+        log.warning("%s: no detections listed for any frame of %s", cfg.detections, seq.name)
 
 
 def _progress(items, total: int, enabled: bool):
@@ -155,21 +204,23 @@ def _progress(items, total: int, enabled: bool):
     return tqdm(items, total=total, desc="sequences", unit="seq")
 
 
-def _in_worker(cfg: RunConfig, name: str, fail_fast: bool) -> bool:
+def _in_worker(cfg: RunConfig, name: str, fail_fast: bool, force: bool) -> bool:
     """:func:`_guarded` in a worker process: one thread each, the processes share the cores."""
     import cv2
 
     cv2.setNumThreads(1)
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(1)
-    return _guarded(cfg, name, fail_fast)
+    if cfg.segmenter == "maskrcnn" or cfg.flow == "raft":
+        import torch
+
+        torch.set_num_threads(1)
+    return _guarded(cfg, name, fail_fast, force)
 
 
-def _guarded(cfg: RunConfig, name: str, fail_fast: bool) -> bool:
+def _guarded(cfg: RunConfig, name: str, fail_fast: bool, force: bool = False) -> bool:
     """Annotate one sequence; on error record ``failed.json`` and return False (or raise)."""
     state = _state(Path(cfg.output), name)
     try:
-        annotate_sequence(cfg, name)
+        annotate_sequence(cfg, name, force=force)
         (state / "failed.json").unlink(missing_ok=True)
         return True
     except Exception as e:
@@ -189,7 +240,7 @@ _CACHE: dict[tuple[str, str], object] = {}
 
 def _per_process(kind: str, cfg: RunConfig, build: Callable[[RunConfig], object]):
     """One model per process and configuration, shared by the sequences the process annotates."""
-    key = (kind, cfg.digest())
+    key = (kind, json.dumps(cfg.to_dict(), sort_keys=True, default=str))
     if key not in _CACHE:
         _CACHE[key] = build(cfg)
     return _CACHE[key]
@@ -199,11 +250,15 @@ def _segmenter(cfg: RunConfig) -> Callable[[Sequence, int, np.ndarray], Detectio
     return _per_process("segment", cfg, _build_segmenter)
 
 
+def _load_detections(cfg: RunConfig):
+    from vis_annotate.segment import CocoJsonDetections
+
+    return CocoJsonDetections(cfg.detections, min_score=cfg.min_score, classes=cfg.class_map.keys())
+
+
 def _build_segmenter(cfg: RunConfig) -> Callable[[Sequence, int, np.ndarray], Detections]:
     if cfg.segmenter == "coco-json":
-        from vis_annotate.segment import CocoJsonDetections
-
-        imported = CocoJsonDetections(cfg.detections, min_score=cfg.min_score, classes=cfg.class_map.keys())
+        imported = _per_process("detections", cfg, _load_detections)
         return lambda seq, t, rgb: imported(seq.name, seq.frames[t].name, rgb.shape[0], rgb.shape[1])
     if cfg.segmenter == "maskrcnn":
         from vis_annotate.segment import MaskRCNNSegmenter
@@ -270,9 +325,10 @@ class _BackgroundWriter:
             self._pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _remove_stale(folder: Path, keep: set[str]) -> None:
-    """Delete files of an earlier run that this one did not write (the loader reads every file)."""
-    for path in folder.iterdir():
+def _remove_stale(folder: Path, suffix: str, keep: set[str]) -> None:
+    """Delete ``*suffix`` files of an earlier run that this one did not write (the loader reads
+    every one); files of other kinds (ground-truth depth next to the frames, say) stay."""
+    for path in folder.glob(f"*{suffix}"):
         if path.is_file() and path.name not in keep:
             log.warning("removing %s: not a frame of the sequence any more", path)
             path.unlink()
@@ -289,8 +345,11 @@ def _tracker(cfg: RunConfig) -> MaskTracker:
     return MaskTracker(config, cfg.class_map)
 
 
-def annotate_sequence(cfg: RunConfig, name: str) -> dict:
-    """Run every stage on one sequence and write its files; returns its stats (also in done.json)."""
+def annotate_sequence(cfg: RunConfig, name: str, *, force: bool = False) -> dict:
+    """Run every stage on one sequence and write its files; returns its stats (also in done.json).
+
+    Flows are read back from an earlier run of the same frames and flow settings unless ``force``.
+    """
     out = Path(cfg.output)
     state = _state(out, name)
     state.mkdir(parents=True, exist_ok=True)
@@ -301,11 +360,12 @@ def annotate_sequence(cfg: RunConfig, name: str) -> dict:
     if guessed:
         log.warning("%s has no cam.txt: intrinsics guessed (focal length = image width)", name)
 
-    flow_digest = cfg.digest(*RunConfig.FLOW_KEYS)
+    flow_key = {"flow": cfg.flow_digest(), "frames": _frames_digest(seq)}
     flow_marker = state / "flow.json"
-    flow_cached = flow_marker.is_file() and json.loads(flow_marker.read_text()).get("flow") == flow_digest
+    flow_cached = not force and flow_marker.is_file() and json.loads(flow_marker.read_text()) == flow_key
+    if not flow_cached:
+        flow_marker.unlink(missing_ok=True)  # the flows on disk are about to change
     detect = _segmenter(cfg)
-    flow_method = None if flow_cached else _flow(cfg)
     tracker = _tracker(cfg)
     timed = _Timer()
     occluded: list[float] = []
@@ -330,9 +390,14 @@ def annotate_sequence(cfg: RunConfig, name: str) -> dict:
             else:
                 f_path, b_path = flow_f / f"{stems[t - 1]}.flo", flow_b / f"{stems[t - 1]}.flo"
                 if flow_cached:
-                    f, b = timed("flow", _read_flows, f_path, b_path)
-                else:
-                    f, b = timed("flow", flow_method.pair, prev, rgb)
+                    try:
+                        f, b = timed("flow", _read_flows, f_path, b_path)
+                    except ValueError as e:
+                        log.warning("%s: cached flow unreadable (%s): computing the flows again", name, e)
+                        flow_marker.unlink(missing_ok=True)
+                        flow_cached = False
+                if not flow_cached:
+                    f, b = timed("flow", _flow(cfg).pair, prev, rgb)
                     writes.submit(write_flow, f_path, f)
                     writes.submit(write_flow, b_path, b)
                 valid = timed("occlusion", non_occluded, b, f, cfg.occlusion)
@@ -347,18 +412,18 @@ def annotate_sequence(cfg: RunConfig, name: str) -> dict:
         writes.submit(write_mots, out / "mots" / f"{name}.txt", tracked, cfg.class_map)
     finally:
         writes.close()
-    _remove_stale(image_dir, {f"{s}.jpg" for s in stems} | {"cam.txt"})
-    _remove_stale(out / "segmentation" / name, {f"{s}.npy" for s in stems})
-    _remove_stale(out / "instances" / name, {f"{s}.png" for s in stems})
+    _remove_stale(image_dir, ".jpg", {f"{s}.jpg" for s in stems})
+    _remove_stale(out / "segmentation" / name, ".npy", {f"{s}.npy" for s in stems})
+    _remove_stale(out / "instances" / name, ".png", {f"{s}.png" for s in stems})
     for folder in (flow_f, flow_b):
-        _remove_stale(folder, {f"{s}.flo" for s in stems[:-1]})
+        _remove_stale(folder, ".flo", {f"{s}.flo" for s in stems[:-1]})
     if not flow_cached:
-        write_json(flow_marker, {"flow": flow_digest, "pairs": len(stems) - 1})
+        write_json(flow_marker, flow_key)
     h, w = prev.shape[:2]
     write_json(state / "ytvis.json", timed("write", ytvis_sequence, name, stems, h, w, tracked))
 
     stats = {
-        "config": cfg.digest(),
+        "config": cfg.sequence_digest(),
         "inputs": _input_digest(cfg, seq),
         "frames": len(stems),
         "height": h,
@@ -394,7 +459,7 @@ def status(cfg: RunConfig) -> dict[str, list[str]]:
     source = build_source(cfg.reader, cfg.input, height=cfg.height, width=cfg.width)
     result: dict[str, list[str]] = {"done": [], "failed": [], "pending": []}
     for name in source.names():
-        if _is_done(cfg, source.sequence(name)):
+        if _is_done(cfg, _sequence_or_none(source, name)):
             result["done"].append(name)
         elif (_state(Path(cfg.output), name) / "failed.json").is_file():
             result["failed"].append(name)
@@ -415,6 +480,9 @@ def merge(cfg: RunConfig) -> bool:
         return False
     out = Path(cfg.output)
     done = states["done"]
+    if not done:
+        log.warning("no sequence is done: dataset files not written")
+        return False
     parts = [json.loads((_state(out, n) / "ytvis.json").read_text()) for n in done]
     write_json(out / "youtube_vis.json", merge_ytvis(parts))
     train, val = split_sequences(done, cfg.val_fraction)
@@ -454,7 +522,7 @@ def _record(cfg: RunConfig, shard: tuple[int, int] | None, jobs: int | None) -> 
         versions |= {"torch": torch.__version__, "torchvision": torchvision.__version__}
     record: dict = {
         "config": cfg.to_dict(),
-        "config_digest": cfg.digest(),
+        "config_digest": cfg.sequence_digest(),
         "versions": versions,
         "host": platform.node(),
         "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"),

@@ -19,7 +19,7 @@ from pycocotools import mask as mask_utils
 from vis_annotate.classes import MOVING_COCO_IDS
 from vis_annotate.instances import Detections
 
-__all__ = ["CocoJsonDetections", "MaskRCNNSegmenter", "build_segmenter"]
+__all__ = ["CocoJsonDetections", "MaskRCNNSegmenter"]
 
 
 class CocoJsonDetections:
@@ -54,9 +54,12 @@ class CocoJsonDetections:
         self._images: dict[str, dict] = {}
         for img in data["images"]:
             try:
-                self._images[str(img["file_name"])] = img
+                name = str(img["file_name"])
             except (KeyError, TypeError):
                 raise ValueError(f"{self.path}: an entry of 'images' has no 'file_name': {str(img)[:200]}") from None
+            if name in self._images:
+                raise ValueError(f"{self.path}: file_name {name!r} is listed twice (expected '<seq>/<frame file>')")
+            self._images[name] = img
         ids = {img.get("id") for img in self._images.values()}
         self._anns: dict[object, list[dict]] = defaultdict(list)
         for ann in data["annotations"]:
@@ -73,7 +76,18 @@ class CocoJsonDetections:
                 raise ValueError(
                     f"{self.path}: annotation {ann.get('id')} refers to unknown image_id {ann['image_id']}"
                 )
+            try:
+                int(ann["category_id"]), float(ann.get("score", 1.0))
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"{self.path}: annotation {ann.get('id')}: category_id must be an integer and score a number, "
+                    f"got {ann['category_id']!r} and {ann.get('score')!r}"
+                ) from None
             self._anns[ann["image_id"]].append(ann)
+
+    def example_names(self, k: int) -> list[str]:
+        """The first ``k`` image file names of the file (for error messages)."""
+        return sorted(self._images)[:k]
 
     def has(self, sequence: str, frame_file: str) -> bool:
         """Whether the JSON lists this frame (a frame it does not list has no detections)."""
@@ -198,15 +212,3 @@ class MaskRCNNSegmenter:
         keep = np.isin(labels, list(self.classes)) & (scores >= self.min_score)
         masks = (out["masks"][:, 0] > self.mask_threshold).cpu().numpy()[keep]
         return Detections(masks, labels[keep].astype(np.int64), scores[keep].astype(np.float32))
-
-
-def build_segmenter(name: str, **options):
-    """Segmenter by name: ``coco-json`` (option ``path``) or ``maskrcnn``."""
-    if name == "coco-json":
-        path = options.pop("path", None)
-        if path is None:
-            raise ValueError("the coco-json segmenter needs --detections FILE")
-        return CocoJsonDetections(path, **options)
-    if name == "maskrcnn":
-        return MaskRCNNSegmenter(**options)
-    raise ValueError(f"unknown segmenter {name!r}: expected 'coco-json' or 'maskrcnn'")

@@ -39,7 +39,7 @@ from vis_annotate.flow import warp_masks
 from vis_annotate.instances import Detections, TrackedSequence
 from vis_annotate.masks import BoxedMask, DetectionIndex, areas, bbox, iou_matrix, remove_overlaps, shift_mask
 
-__all__ = ["TrackerConfig", "MaskTracker", "track_sequence", "canonical_order", "suppress_duplicates"]
+__all__ = ["TrackerConfig", "MaskTracker", "track_sequence", "match", "canonical_order", "suppress_duplicates"]
 
 
 @dataclass(frozen=True)
@@ -101,6 +101,30 @@ def _centroid(mask: np.ndarray, box: tuple[int, int, int, int] | None = None) ->
     y0, _, x0, _ = box
     ys, xs = np.nonzero(mask[box[0] : box[1], box[2] : box[3]])
     return np.array([xs.mean() + x0, ys.mean() + y0])
+
+
+def match(affinity: np.ndarray, tau: float, tie_break: np.ndarray | None = None) -> tuple[list[int], list[int]]:
+    """One-to-one (row, column) pairs with affinity above ``tau``, by an optimal assignment.
+
+    Inadmissible pairs cost one more than any admissible pair gains, so the assignment makes as
+    many pairs as it can, then maximises their total affinity (a greedy pass over sorted pairs
+    does neither). With two candidates this is the paper's mutual-best rule.
+
+    Args:
+        affinity: ``[N, M]``.
+        tau: pairs need ``affinity > tau``.
+        tie_break: ``[N]``, a tiny bonus per row for exact ties (higher wins).
+
+    Returns:
+        Matched row indices and column indices, in the same order.
+    """
+    admissible = affinity > tau
+    if not admissible.any():
+        return [], []
+    score = affinity if tie_break is None else affinity + 1e-6 * tie_break[:, None]
+    rows, cols = linear_sum_assignment(np.where(admissible, score, -1.0), maximize=True)
+    keep = admissible[rows, cols]
+    return rows[keep].tolist(), cols[keep].tolist()
 
 
 def canonical_order(detections: Detections) -> Detections:
@@ -306,17 +330,9 @@ class MaskTracker:
         return out
 
     def _assign(self, affinity: np.ndarray) -> tuple[list[int], list[int]]:
-        if affinity.size == 0:
-            return [], []
-        admissible = affinity > self.config.tau
-        if not admissible.any():
-            return [], []
         # Recently seen tracks win ties against long-lost ones.
         recency = np.array([self._frame - tr.last_frame for tr in self._tracks], dtype=np.float64)
-        score = np.where(admissible, affinity - 1e-6 * recency[:, None], -1.0)
-        rows, cols = linear_sum_assignment(score, maximize=True)
-        keep = admissible[rows, cols]
-        return rows[keep].tolist(), cols[keep].tolist()
+        return match(affinity, self.config.tau, tie_break=-recency)
 
     def _observe(self, track: _Track, dets: Detections, index: DetectionIndex, di: int, t: int) -> None:
         mask = dets.masks[di]
