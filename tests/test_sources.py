@@ -81,3 +81,9 @@ def test_unreadable_frame_names_the_file(tmp_path):
     (tmp_path / "s" / "1.png").write_bytes(b"not a png")
     with pytest.raises(ValueError, match="1.png: cannot be read"):
         FolderSource(tmp_path).sequence("s").read(1)
+
+
+def test_two_frames_with_one_stem_are_an_error(tmp_path):
+    write_frames(tmp_path / "s", ["0.png", "0.jpg", "1.png"])
+    with pytest.raises(ValueError, match="two extensions"):
+        FolderSource(tmp_path).sequence("s")

@@ -114,7 +114,7 @@ class CocoJsonDetections:
         src_h, src_w = masks.shape[1:]
         if (src_h, src_w) != (height, width):
             masks = np.stack(
-                [cv2.resize(m.astype(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST) for m in masks]
+                [cv2.resize(m.astype(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST_EXACT) for m in masks]
             ).astype(bool)
         return Detections(
             masks=masks,

@@ -145,7 +145,14 @@ class FolderSource:
         d = self.root / name
         cam = d / "cam.txt"
         K = read_cam(cam) if cam.is_file() else None
-        return Sequence(name=name, frames=tuple(self._frames(d)), K=K, size=self.size)
+        frames = self._frames(d)
+        stems = [p.stem for p in frames]
+        if len(set(stems)) != len(stems):
+            twice = sorted({s for s in stems if stems.count(s) > 1})
+            raise ValueError(
+                f"{d}: frames {twice[:3]} exist with two extensions (every output file is named by the stem)"
+            )
+        return Sequence(name=name, frames=tuple(frames), K=K, size=self.size)
 
     @staticmethod
     def _frames(d: Path) -> list[Path]:
