@@ -8,6 +8,8 @@ from __future__ import annotations
 import json
 import logging
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import click
@@ -30,6 +32,15 @@ class UserError(click.ClickException):
     """An error in the input or the options: printed as one line, exit code 2."""
 
     exit_code = 2
+
+
+@contextmanager
+def _user_errors() -> Iterator[None]:
+    """Bad input, missing files or packages: one line and exit code 2, not a traceback."""
+    try:
+        yield
+    except (ValueError, FileNotFoundError, ImportError) as e:
+        raise UserError(str(e)) from None
 
 
 def _run_options(f):
@@ -83,10 +94,8 @@ def _run_options(f):
 def _config(dataset, input_, output, **kw):
     from vis_annotate.config import resolve_config
 
-    try:
+    with _user_errors():
         return resolve_config(dataset, input_, output, **kw)
-    except ValueError as e:
-        raise UserError(str(e)) from None
 
 
 @click.group(epilog=EXAMPLES, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -112,7 +121,7 @@ def run(jobs, shard, force, fail_fast, dry_run, **kw) -> None:
     from vis_annotate import runner
 
     cfg = _config(**kw)
-    try:
+    with _user_errors():
         shard_ = runner.parse_shard(shard)
         if dry_run:
             todo, done = runner.plan(cfg, shard_, force)
@@ -125,8 +134,6 @@ def run(jobs, shard, force, fail_fast, dry_run, **kw) -> None:
         summary = runner.run(
             cfg, shard=shard_, jobs=jobs, force=force, fail_fast=fail_fast, progress=sys.stderr.isatty()
         )
-    except (ValueError, FileNotFoundError) as e:
-        raise UserError(str(e)) from None
     if summary.merged:
         outcome = "dataset files written"
     elif summary.done or summary.skipped:
@@ -149,10 +156,8 @@ def status(**kw) -> None:
     from vis_annotate import runner
 
     cfg = _config(**kw)
-    try:
+    with _user_errors():
         states = runner.status(cfg)
-    except (ValueError, FileNotFoundError) as e:
-        raise UserError(str(e)) from None
     for state, names in states.items():
         click.echo(
             f"{state}: {len(names)}"
@@ -167,10 +172,8 @@ def merge(**kw) -> None:
     from vis_annotate import runner
 
     cfg = _config(**kw)
-    try:
+    with _user_errors():
         merged = runner.merge(cfg)
-    except (ValueError, FileNotFoundError) as e:
-        raise UserError(str(e)) from None
     if not merged:
         raise UserError("some sequences are still pending: run `vis-annotate status` to see which")
     click.echo(f"dataset files written to {cfg.output}")
@@ -196,10 +199,8 @@ def evaluate(gt_dir, results_dir, as_json) -> None:
     """Score KITTI-MOTS tracks with TrackEval: HOTA, DetA, AssA, IDF1, IDSW, sMOTSA."""
     from vis_annotate.evaluate import evaluate_mots, format_scores
 
-    try:
+    with _user_errors():
         scores = evaluate_mots(gt_dir, results_dir)
-    except (ValueError, FileNotFoundError, ImportError) as e:
-        raise UserError(str(e)) from None
     click.echo(json.dumps(scores, indent=2) if as_json else format_scores(scores))
 
 
@@ -216,7 +217,7 @@ def synth(out, preset, sequences, frames, height, width, seed, overwrite) -> Non
     """Write synthetic moving-rectangle videos with ground truth: OUT/input, OUT/detections.json, OUT/gt."""
     from vis_annotate.synth import generate
 
-    try:
+    with _user_errors():
         generate(
             Path(out),
             preset=preset,
@@ -227,8 +228,6 @@ def synth(out, preset, sequences, frames, height, width, seed, overwrite) -> Non
             seed=seed,
             overwrite=overwrite,
         )
-    except ValueError as e:
-        raise UserError(str(e)) from None
     click.echo(f"wrote {sequences} sequence(s) of {frames} frames to {out} ({preset})")
 
 
@@ -245,18 +244,16 @@ def demo(out, preset, sequences, frames, jobs) -> None:
     from vis_annotate.synth import generate
 
     root = Path(out)
-    generate(root / "synth", preset=preset, sequences=sequences, frames=frames, overwrite=True)
     cfg = _config(
         "synthetic", root / "synth" / "input", root / "dataset", detections=str(root / "synth" / "detections.json")
     )
-    summary = runner.run(cfg, jobs=jobs, force=True, progress=sys.stderr.isatty())
-    if summary.failed:
-        raise UserError(f"sequences failed: {summary.failed} (see {root / 'dataset' / runner.STATE})")
-    click.echo(f"dataset written to {root / 'dataset'}")
-    try:
+    with _user_errors():
+        generate(root / "synth", preset=preset, sequences=sequences, frames=frames, overwrite=True)
+        summary = runner.run(cfg, jobs=jobs, force=True, progress=sys.stderr.isatty())
+        if summary.failed:
+            raise UserError(f"sequences failed: {summary.failed} (see {root / 'dataset' / runner.STATE})")
+        click.echo(f"dataset written to {root / 'dataset'}")
         click.echo(format_scores(evaluate_mots(root / "synth" / "gt", root / "dataset" / "mots")))
-    except ImportError as e:
-        raise UserError(str(e)) from None
 
 
 @main.command()
