@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import nn
 
-__all__ = ["World", "setup_world", "distribute", "gather"]
+__all__ = ["World", "setup_world", "deterministic_kernels", "distribute", "gather"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,25 @@ def setup_world(device: str) -> World:
         if not dist.is_initialized():
             dist.init_process_group("nccl" if device.startswith("cuda") else "gloo")
     return World(rank, size, torch.device(device))
+
+
+@contextmanager
+def deterministic_kernels(device: torch.device) -> Iterator[None]:
+    """Deterministic kernels while training on the CPU; the previous setting is restored after.
+
+    With more than one thread, PyTorch's CPU ``index_put_(accumulate=True)`` (the composition of
+    synthesised views, and the backward of every gather by pixel index) adds floats with atomics in
+    whatever order the threads reach them, so two runs of the same steps differ in the last bits and
+    Adam turns that into weight differences of about 1e-6 within a few steps. The deterministic
+    kernel adds in index order: a resumed run then equals an uninterrupted one bit for bit. CUDA runs
+    are left as they are (deterministic CUDA kernels cost speed and need ``CUBLAS_WORKSPACE_CONFIG``).
+    """
+    before = torch.are_deterministic_algorithms_enabled()
+    torch.use_deterministic_algorithms(before or device.type == "cpu")
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(before)
 
 
 def distribute(model: nn.Module, world: World) -> nn.Module:

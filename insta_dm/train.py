@@ -9,7 +9,8 @@ per process).
 Reproducible and resumable: the samples of epoch ``e`` and the augmentation of each sample are drawn
 from ``(seed, e, position)``, not from a generator's running state, so ``--resume`` from a checkpoint
 continues with exactly the batches an uninterrupted run would have seen, whatever the number of
-data-loading workers. What a run writes::
+data-loading workers; on the CPU the kernels are deterministic too, so the resumed run's losses and
+weights equal the uninterrupted run's bit for bit. What a run writes::
 
     RUN/config.json                 the resolved configuration (and the command's versions)
     RUN/metrics.jsonl               one JSON object per logged step: step, epoch, lr, loss, every term
@@ -42,7 +43,7 @@ from insta_dm.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from insta_dm.distributed import World, distribute, gather, setup_world
+from insta_dm.distributed import World, deterministic_kernels, distribute, gather, setup_world
 from insta_dm.epochs import EpochDraws, epoch_samples, make_loader
 from insta_dm.model import TERMS, InstaDM, LossWeights, ObjectiveConfig
 from insta_dm.run_log import RunLog
@@ -233,9 +234,14 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainSummary:
         NonFiniteLoss: a NaN or inf loss (names the step and the term; no checkpoint is written
             after it).
     """
+    world = setup_world(cfg.device)
+    with deterministic_kernels(world.device):
+        return _train(cfg, world, progress)
+
+
+def _train(cfg: TrainConfig, world: World, progress: bool) -> TrainSummary:
     from insta_dm.data import VISDataset
 
-    world = setup_world(cfg.device)
     run = Path(cfg.output)
     state, last = _resume_state(cfg, run)
     dataset = VISDataset(

@@ -81,12 +81,29 @@ def test_resume_equals_uninterrupted_training(dataset, tmp_path):
     train(_config(dataset, parts, epochs=2, resume=True), progress=False)
     a, b = _rows(whole), _rows(parts)
     assert [r["step"] for r in b] == [1, 2, 3, 4, 5, 6]  # no step repeated or lost
-    for ra, rb in zip(a, b):
-        assert ra["loss"] == pytest.approx(rb["loss"], rel=1e-5, abs=1e-7), (ra, rb)
+    # Bit for bit, whatever the thread count: the CPU kernels are deterministic during training
+    # (insta_dm.distributed.deterministic_kernels), so nothing but a resume bug can tell them apart.
+    assert [r["loss"] for r in a] == [r["loss"] for r in b]
     final_a = load_checkpoint(list_checkpoints(whole)[-1][1])["model"]
     final_b = load_checkpoint(list_checkpoints(parts)[-1][1])["model"]
     for key in final_a:
-        torch.testing.assert_close(final_a[key], final_b[key], rtol=1e-4, atol=1e-6)
+        torch.testing.assert_close(final_a[key], final_b[key], rtol=0, atol=0, msg=key)
+
+
+def test_training_kernels_are_deterministic_on_the_cpu_and_restored_after(dataset, tmp_path, monkeypatch):
+    # The cause of the resume test's old flakiness: with 2 threads, index_put_(accumulate=True)
+    # adds in thread order. The trainer switches deterministic kernels on for its run only.
+    assert not torch.are_deterministic_algorithms_enabled()
+    seen = []
+    forward = InstaDM.forward
+
+    def spy(self, batch, **kw):
+        seen.append(torch.are_deterministic_algorithms_enabled())
+        return forward(self, batch, **kw)
+
+    monkeypatch.setattr(InstaDM, "forward", spy)
+    train(_config(dataset, tmp_path / "run", epoch_size=1), progress=False)
+    assert seen == [True] and not torch.are_deterministic_algorithms_enabled()
 
 
 def test_resume_mid_epoch_drops_the_rows_it_recomputes(dataset, tmp_path):
