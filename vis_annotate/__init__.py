@@ -1,3 +1,43 @@
 """vis-annotate: offline video instance segmentation annotation for self-supervised depth training."""
 
+from __future__ import annotations
+
+import importlib
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import sys
+from types import ModuleType
+
 __version__ = "0.1.0"
+
+#: Modules that moved into the package's folders: old dotted name -> the module's home now.
+#: Importing an old name gives the moved module itself (one module object under two names, so
+#: ``monkeypatch.setattr(vis_annotate.runner, ...)`` patches what the code runs). New code imports
+#: the new names; these keep users' and older code's imports working.
+MOVED: dict[str, str] = {}
+
+
+class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+    """Finds an old module name of :data:`MOVED` and loads it as the module at its new home."""
+
+    def find_spec(self, fullname: str, path=None, target=None) -> importlib.machinery.ModuleSpec | None:
+        if fullname not in MOVED:
+            return None
+        return importlib.util.spec_from_loader(fullname, self)
+
+    def __init__(self) -> None:
+        self._specs: dict[str, importlib.machinery.ModuleSpec | None] = {}
+
+    def create_module(self, spec: importlib.machinery.ModuleSpec) -> ModuleType:
+        module = importlib.import_module(MOVED[spec.name])
+        self._specs[module.__name__] = module.__spec__
+        return module
+
+    def exec_module(self, module: ModuleType) -> None:
+        # The import system gave the module the old name's spec: give it back its own.
+        module.__spec__ = self._specs.pop(module.__name__, module.__spec__)
+
+
+if not any(isinstance(finder, _MovedModules) for finder in sys.meta_path):
+    sys.meta_path.insert(0, _MovedModules())
