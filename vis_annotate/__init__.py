@@ -15,7 +15,15 @@ __version__ = "0.1.0"
 #: Importing an old name gives the moved module itself (one module object under two names, so
 #: ``monkeypatch.setattr(vis_annotate.runner, ...)`` patches what the code runs). New code imports
 #: the new names; these keep users' and older code's imports working.
-MOVED: dict[str, str] = {}
+MOVED: dict[str, str] = {
+    "vis_annotate.annotate": "vis_annotate.run.sequence",
+    "vis_annotate.lock": "vis_annotate.run.lock",
+    "vis_annotate.merge": "vis_annotate.run.merge",
+    "vis_annotate.plan": "vis_annotate.run.plan",
+    "vis_annotate.runner": "vis_annotate.run.runner",
+    "vis_annotate.stages": "vis_annotate.run.stages",
+    "vis_annotate.workers": "vis_annotate.run.workers",
+}
 
 
 class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
