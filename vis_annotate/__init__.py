@@ -7,7 +7,9 @@ import importlib.abc
 import importlib.machinery
 import importlib.util
 import sys
+from collections.abc import Callable
 from types import ModuleType
+from typing import Any
 
 __version__ = "0.1.0"
 
@@ -20,8 +22,11 @@ MOVED: dict[str, str] = {
     "vis_annotate.lock": "vis_annotate.run.lock",
     "vis_annotate.merge": "vis_annotate.run.merge",
     "vis_annotate.plan": "vis_annotate.run.plan",
+    "vis_annotate.review": "vis_annotate.track.review",
     "vis_annotate.runner": "vis_annotate.run.runner",
     "vis_annotate.stages": "vis_annotate.run.stages",
+    "vis_annotate.track_config": "vis_annotate.track.config",
+    "vis_annotate.track_finish": "vis_annotate.track.finish",
     "vis_annotate.workers": "vis_annotate.run.workers",
 }
 
@@ -49,3 +54,24 @@ class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
 
 if not any(isinstance(finder, _MovedModules) for finder in sys.meta_path):
     sys.meta_path.insert(0, _MovedModules())
+
+
+def lazy_face(package: str, homes: dict[str, list[str]]) -> tuple[Callable[[str], Any], list[str]]:
+    """The face of a folder: its public names, each imported from its module on first use.
+
+    A package's ``__init__`` sets ``__getattr__, __all__ = lazy_face(__name__, {...})``, so
+    ``from vis_annotate.track import MaskTracker`` works while importing ``vis_annotate.track.config``
+    alone imports nothing heavy (and the face imports none of its modules: no import cycles).
+
+    Args:
+        package: the package's dotted name.
+        homes: module name within the package -> the public names it holds.
+    """
+    where = {name: f"{package}.{module}" for module, names in homes.items() for name in names}
+
+    def __getattr__(name: str) -> Any:
+        if name not in where:
+            raise AttributeError(f"module {package!r} has no attribute {name!r}")
+        return getattr(importlib.import_module(where[name]), name)
+
+    return __getattr__, sorted(where)
