@@ -21,6 +21,7 @@ MOVED: dict[str, str] = {
     "vis_annotate.annotate": "vis_annotate.run.sequence",
     "vis_annotate.lock": "vis_annotate.run.lock",
     "vis_annotate.merge": "vis_annotate.run.merge",
+    "vis_annotate.occlusion": "vis_annotate.flow.occlusion",
     "vis_annotate.plan": "vis_annotate.run.plan",
     "vis_annotate.review": "vis_annotate.track.review",
     "vis_annotate.runner": "vis_annotate.run.runner",

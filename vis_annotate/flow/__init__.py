@@ -1,0 +1,12 @@
+"""Motion between frames: optical flow and the warps of masks by it (:mod:`.methods`), and the
+forward-backward check of which pixels stay visible (:mod:`.occlusion`)."""
+
+from vis_annotate import lazy_face
+
+__getattr__, __all__ = lazy_face(
+    __name__,
+    {
+        "methods": ["FlowMethod", "DISFlow", "RaftFlow", "DIS_PRESETS", "build_flow", "warp_backward", "warp_masks"],
+        "occlusion": ["OCCLUSION_RULES", "non_occluded"],
+    },
+)
