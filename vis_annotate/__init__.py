@@ -19,15 +19,18 @@ __version__ = "0.1.0"
 #: the new names; these keep users' and older code's imports working.
 MOVED: dict[str, str] = {
     "vis_annotate.annotate": "vis_annotate.run.sequence",
+    "vis_annotate.inference": "vis_annotate.models.inference",
     "vis_annotate.lock": "vis_annotate.run.lock",
     "vis_annotate.merge": "vis_annotate.run.merge",
     "vis_annotate.occlusion": "vis_annotate.flow.occlusion",
     "vis_annotate.plan": "vis_annotate.run.plan",
     "vis_annotate.review": "vis_annotate.track.review",
     "vis_annotate.runner": "vis_annotate.run.runner",
+    "vis_annotate.segment": "vis_annotate.models.segment",
     "vis_annotate.stages": "vis_annotate.run.stages",
     "vis_annotate.track_config": "vis_annotate.track.config",
     "vis_annotate.track_finish": "vis_annotate.track.finish",
+    "vis_annotate.weights": "vis_annotate.models.weights",
     "vis_annotate.workers": "vis_annotate.run.workers",
 }
 
