@@ -1,0 +1,1 @@
+"""The 2D videos: moving textured rectangles over a panning background."""
