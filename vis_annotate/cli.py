@@ -14,7 +14,7 @@ from pathlib import Path
 
 import click
 
-from vis_annotate.track_config import tracker_fields
+from vis_annotate.track.config import tracker_fields
 
 EXAMPLES = """
 \b
@@ -53,7 +53,7 @@ def _user_errors() -> Iterator[None]:
 
 def _tracker_options(f):
     """An option for each tracker setting the command line offers; name, type and help text come
-    from :class:`~vis_annotate.track_config.TrackerConfig`, the bracket gives its default (a
+    from :class:`~vis_annotate.track.config.TrackerConfig`, the bracket gives its default (a
     preset's ``[track]`` table may change it)."""
     for field in reversed(tracker_fields(cli_only=True)):
         flag = "--" + field.name.replace("_", "-")
@@ -154,7 +154,7 @@ def _output_option(f):
 
 
 def _recorded_plan(output: str):
-    from vis_annotate.plan import build_plan, recorded_config
+    from vis_annotate.run.plan import build_plan, recorded_config
 
     with _user_errors():
         return build_plan(recorded_config(output))
@@ -187,13 +187,13 @@ def main(verbose: bool) -> None:
 @click.option("--dry-run", is_flag=True, help="print what would be done and exit")
 def run(jobs, shard, force, fail_fast, dry_run, **kw) -> None:
     """Annotate every sequence of INPUT into the dataset OUTPUT (resumable)."""
-    from vis_annotate import runner
+    from vis_annotate.run import runner
 
     cfg = _config(**kw)
     with _user_errors():
         shard_ = runner.parse_shard(shard)
         if dry_run:
-            from vis_annotate.plan import build_plan
+            from vis_annotate.run.plan import build_plan
 
             plan = build_plan(cfg, shard_, force=force)
             click.echo(f"shard {shard_[0]}/{shard_[1]}: {len(plan.todo)} to annotate, {len(plan.skipped)} already done")
@@ -243,7 +243,7 @@ def status(output) -> None:
 def merge(output) -> None:
     """Write youtube_vis.json, train.txt/val.txt and manifest.json of the run in OUTPUT once all
     shards are done."""
-    from vis_annotate import runner
+    from vis_annotate.run import runner
 
     plan = _recorded_plan(output)
     with _user_errors():
@@ -330,8 +330,8 @@ def synth(out, preset, sequences, frames, height, width, seed, overwrite) -> Non
 @click.option("--jobs", type=int, default=1, show_default=True)
 def demo(out, preset, sequences, frames, jobs) -> None:
     """Synthesise videos, annotate them, and score the tracks against the ground truth."""
-    from vis_annotate import runner
     from vis_annotate.evaluate import evaluate_mots, format_scores
+    from vis_annotate.run import runner
     from vis_annotate.synth import generate
 
     root = Path(out)

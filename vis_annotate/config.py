@@ -18,9 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from vis_annotate.classes import DEFAULT_CLASS_MAP
-from vis_annotate.inference import PRECISIONS, check_device_name
-from vis_annotate.occlusion import OCCLUSION_RULES
-from vis_annotate.track_config import TrackerConfig
+from vis_annotate.flow.occlusion import OCCLUSION_RULES
+from vis_annotate.models.inference import PRECISIONS, check_device_name
+from vis_annotate.track.config import TrackerConfig
 
 __all__ = ["RunConfig", "describe_preset", "load_preset", "preset_names", "resolve_config"]
 

@@ -59,7 +59,7 @@ class TrackedInstances:
     """Tracked instances of one frame: what every writer consumes.
 
     Masks never overlap. Track ids are unique within a sequence, 1-based, and ordered by size
-    (:mod:`vis_annotate.track_finish`): track 1 is the track with the largest maximum area over
+    (:mod:`vis_annotate.track.finish`): track 1 is the track with the largest maximum area over
     its frames.
 
     Attributes:

@@ -8,7 +8,7 @@ or one MP4 (``OUT/render/<seq>.mp4``). Each picture stacks, top to bottom:
 - with ``flow``, the forward flow ``flow_f/<seq>/<stem>.flo`` in the Middlebury colour wheel, at
   one scale for the whole sequence;
 - with ``occlusion``, the frame in grey with the pixels that are not visible in the next frame
-  (:func:`vis_annotate.occlusion.non_occluded` on the stored flows, with the run's rule) in magenta.
+  (:func:`vis_annotate.flow.occlusion.non_occluded` on the stored flows, with the run's rule) in magenta.
 
 The last frame has no flow to the next one: its panels say so. A track's colour depends on its
 id only, so it is the same in every frame, in every render and in the browser viewer.
@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from vis_annotate.classes import MOTS_CLASS_NAMES
-from vis_annotate.occlusion import non_occluded
+from vis_annotate.flow.occlusion import non_occluded
 from vis_annotate.writers.instadm import read_flow, write_image
 from vis_annotate.writers.instance_map import read_instance_map
 

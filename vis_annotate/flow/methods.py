@@ -22,9 +22,9 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from vis_annotate.inference import Runtime
 from vis_annotate.masks import BoxedMask
-from vis_annotate.weights import file_record, load_weights, weights_path
+from vis_annotate.models.inference import Runtime
+from vis_annotate.models.weights import file_record, load_weights, weights_path
 
 __all__ = [
     "FlowMethod",
@@ -129,11 +129,11 @@ class RaftFlow:
 
     Args:
         weights: a ``state_dict`` file, or None for the file of the torchvision weights
-            ``weights_name`` in the torch hub cache (see :mod:`vis_annotate.weights`).
+            ``weights_name`` in the torch hub cache (see :mod:`vis_annotate.models.weights`).
         model: ``raft_large`` or ``raft_small``.
         weights_name: the torchvision enum value when ``weights`` is None, e.g. ``C_T_SKHT_K_V2``.
         iters: number of recurrent refinements (torchvision's default is 12).
-        device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (see :class:`~vis_annotate.inference.Runtime`).
+        device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (see :class:`~vis_annotate.models.inference.Runtime`).
         precision: ``fp32``, or ``fp16`` (CUDA autocast).
 
     Raises:

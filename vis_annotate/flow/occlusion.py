@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vis_annotate.flow import warp_backward
+from vis_annotate.flow.methods import warp_backward
 
 __all__ = ["OCCLUSION_RULES", "non_occluded"]
 

@@ -22,9 +22,9 @@ from pycocotools import mask as mask_utils
 
 from vis_annotate import rle
 from vis_annotate.classes import MOVING_COCO_IDS
-from vis_annotate.inference import Runtime
 from vis_annotate.instances import Detections
-from vis_annotate.weights import file_record, load_weights, weights_path
+from vis_annotate.models.inference import Runtime
+from vis_annotate.models.weights import file_record, load_weights, weights_path
 
 if TYPE_CHECKING:
     from vis_annotate.sources import Sequence

@@ -8,7 +8,7 @@ They describe the sequences whose files are on disk and done, never more:
 - :func:`retract` removes them before a run rewrites a sequence they list; ``merge`` removes
   them when no sequence is done, or when it fails half way.
 
-Both hold ``OUT/.state/merge-lock.json`` (:mod:`vis_annotate.lock`) while they look and write, so
+Both hold ``OUT/.state/merge-lock.json`` (:mod:`vis_annotate.run.lock`) while they look and write, so
 shards that finish together merge one after the other.
 """
 
@@ -20,8 +20,8 @@ import os
 from collections.abc import Collection, Iterable
 from pathlib import Path
 
-from vis_annotate.lock import wait_for
-from vis_annotate.plan import STATE, RunPlan, run_record, sequence_folders, state_dir
+from vis_annotate.run.lock import wait_for
+from vis_annotate.run.plan import STATE, RunPlan, run_record, sequence_folders, state_dir
 from vis_annotate.sources import eigen_test_sequences
 from vis_annotate.writers.atomic import write_json
 from vis_annotate.writers.split import split_sequences, write_split

@@ -38,11 +38,10 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from vis_annotate.annotate import annotate_sequence, annotate_sequences
 from vis_annotate.config import RunConfig
-from vis_annotate.lock import Lock, LockedError, acquire, clear_stale
-from vis_annotate.merge import merge, retract
-from vis_annotate.plan import (
+from vis_annotate.run.lock import Lock, LockedError, acquire, clear_stale
+from vis_annotate.run.merge import merge, retract
+from vis_annotate.run.plan import (
     RUN_RECORD,
     SEQUENCE_LOCK,
     STATE,
@@ -53,8 +52,9 @@ from vis_annotate.plan import (
     sequence_folders,
     state_dir,
 )
-from vis_annotate.stages import check_setup, describe, opencv_single_threaded, single_threaded
-from vis_annotate.workers import parent_is_gone, watch_parent
+from vis_annotate.run.sequence import annotate_sequence, annotate_sequences
+from vis_annotate.run.stages import check_setup, describe, opencv_single_threaded, single_threaded
+from vis_annotate.run.workers import parent_is_gone, watch_parent
 from vis_annotate.writers.atomic import OutputError, write_json
 
 __all__ = ["STATE", "RunSummary", "parse_shard", "run", "merge"]

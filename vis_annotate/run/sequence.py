@@ -6,7 +6,7 @@ tracker's offline finish then gives the tracked sequence, whose files are writte
 earlier run wrote for frames that are gone are removed. ``OUT/.state/<seq>/done.json`` is written
 last; it carries the sequence's stats, including seconds per stage (:class:`StageTimer`), what
 produced each stage's output (``stages``: models, weights hashes, device) and the review list
-(:mod:`vis_annotate.review`).
+(:mod:`vis_annotate.track.review`).
 
 The stages overlap on threads (OpenCV, numpy's large operations, file I/O and torch release the
 GIL): frames are read, segmented and their flows computed ahead of the tracker, ``batch_size``
@@ -32,11 +32,11 @@ import numpy as np
 
 from vis_annotate.classes import MOTS_CLASS_NAMES
 from vis_annotate.config import RunConfig
+from vis_annotate.flow.occlusion import non_occluded
 from vis_annotate.instances import Detections, TrackedSequence
-from vis_annotate.occlusion import non_occluded
-from vis_annotate.plan import PlannedSequence, state_dir
-from vis_annotate.stages import describe, flow_method, segmenter
-from vis_annotate.track import MaskTracker
+from vis_annotate.run.plan import PlannedSequence, state_dir
+from vis_annotate.run.stages import describe, flow_method, segmenter
+from vis_annotate.track.tracker import MaskTracker
 from vis_annotate.writers.atomic import write_json
 from vis_annotate.writers.instadm import read_flow, write_cam, write_flow, write_image, write_segmentation
 from vis_annotate.writers.instance_map import write_instance_map
@@ -365,7 +365,7 @@ def annotate_sequence(
     """Run every stage on one sequence and write its files; returns its stats (also in done.json).
 
     Flows are read back from an earlier run of the same frames and flow settings unless ``force``.
-    ``stages`` is what produces each stage's output (:func:`vis_annotate.stages.describe`, made
+    ``stages`` is what produces each stage's output (:func:`vis_annotate.run.stages.describe`, made
     here when None), recorded in done.json.
 
     Raises:

@@ -18,12 +18,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from vis_annotate.config import RunConfig
-from vis_annotate.flow import FlowMethod, build_flow
-from vis_annotate.weights import file_record
+from vis_annotate.flow.methods import FlowMethod, build_flow
+from vis_annotate.models.weights import file_record
 
 if TYPE_CHECKING:
-    from vis_annotate.plan import PlannedSequence
-    from vis_annotate.segment import Segmenter
+    from vis_annotate.models.segment import Segmenter
+    from vis_annotate.run.plan import PlannedSequence
 
 __all__ = ["segmenter", "flow_method", "describe", "check_setup", "single_threaded", "opencv_single_threaded"]
 
@@ -51,7 +51,7 @@ def _per_process(kind: str, cfg: RunConfig, fields: tuple[str, ...], build: Call
 
 
 def _build_segmenter(cfg: RunConfig) -> Segmenter:
-    from vis_annotate.segment import build_segmenter
+    from vis_annotate.models.segment import build_segmenter
 
     classes = cfg.class_map.keys()
     if cfg.segmenter == "coco-json":
@@ -97,7 +97,7 @@ def describe(cfg: RunConfig) -> dict[str, dict]:
     ``segment``: the detections file and its hash, or the Mask R-CNN model, its weights file and
     hash, score and mask thresholds; the classes kept. ``flow``: the DIS preset, or the RAFT model,
     its weights file and hash and its iterations. A model's record adds the device, the dtype and
-    the batch size. Files are hashed once per process (:func:`vis_annotate.weights.file_record`).
+    the batch size. Files are hashed once per process (:func:`vis_annotate.models.weights.file_record`).
 
     Raises:
         ValueError, FileNotFoundError: a stage cannot be built, or a cached weights file does not
@@ -146,7 +146,7 @@ def check_setup(cfg: RunConfig, sequences: Sequence[PlannedSequence]) -> None:
 def opencv_single_threaded() -> Iterator[None]:
     """OpenCV on one thread while the block runs (the thread count before is restored after).
 
-    The stages of a sequence run on threads of their own (:mod:`vis_annotate.annotate`), so the
+    The stages of a sequence run on threads of their own (:mod:`vis_annotate.run.sequence`), so the
     cores are busy without OpenCV's pool: DIS on two threads is at most about 1.4x faster than on
     one, for up to twice the CPU time, which the stages running beside it need
     (``docs/BENCHMARKS.md``).

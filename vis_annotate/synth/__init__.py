@@ -1,13 +1,13 @@
 """Synthetic videos with known ground truth, and noisy detections of them: 2D moving rectangles
 and 3D driving scenes.
 
-Modules of the 2D videos: :mod:`~vis_annotate.synth.presets` (settings, presets),
-:mod:`~vis_annotate.synth.scene` (background, camera, objects, rendering),
+Modules of the 2D videos: :mod:`~vis_annotate.synth.rectangles.presets` (settings, presets),
+:mod:`~vis_annotate.synth.rectangles.scene` (background, camera, objects, rendering),
 :mod:`~vis_annotate.synth.sequence` (one sequence in memory). Of the 3D driving scenes:
-:mod:`~vis_annotate.synth.street_presets` (settings, presets), :mod:`~vis_annotate.synth.road`
-(centreline, cross-section, paths), :mod:`~vis_annotate.synth.street` (layout and traffic),
-:mod:`~vis_annotate.synth.world` (ray caster), :mod:`~vis_annotate.synth.textures` (procedural,
-filtered textures), :mod:`~vis_annotate.synth.drive` (one sequence in memory: frames, depth, poses,
+:mod:`~vis_annotate.synth.driving.presets` (settings, presets), :mod:`~vis_annotate.synth.driving.road`
+(centreline, cross-section, paths), :mod:`~vis_annotate.synth.driving.street` (layout and traffic),
+:mod:`~vis_annotate.synth.driving.world` (ray caster), :mod:`~vis_annotate.synth.driving.textures` (procedural,
+filtered textures), :mod:`~vis_annotate.synth.driving.sequence` (one sequence in memory: frames, depth, poses,
 object motion). Shared: :mod:`~vis_annotate.synth.detector` (detection noise),
 :mod:`~vis_annotate.synth.files` (datasets on disk, both kinds).
 
@@ -56,12 +56,13 @@ scale with ``height / 256``; areas (``*_min_area``) are plain pixels. Everything
 for the encodings. So presets with the same scene fields (``CLEAN`` and ``NOISY``) give
 identical frames and ground truth, and the layout does not depend on the frame size.
 
-The presets and their noise: :mod:`vis_annotate.synth.presets`.
+The presets and their noise: :mod:`vis_annotate.synth.rectangles.presets`.
 """
 
-from vis_annotate.synth.drive import DriveSequence, ObjectTruth, object_motions, render_drive
+from vis_annotate.synth.driving.presets import DRIVING, DRIVING_PRESETS, DrivingConfig
+from vis_annotate.synth.driving.sequence import DriveSequence, ObjectTruth, object_motions, render_drive
 from vis_annotate.synth.files import SynthInfo, generate
-from vis_annotate.synth.presets import (
+from vis_annotate.synth.rectangles.presets import (
     CAR,
     CLEAN,
     CROWDED,
@@ -75,7 +76,6 @@ from vis_annotate.synth.presets import (
     SynthConfig,
 )
 from vis_annotate.synth.sequence import RenderedSequence, SynthSequence, render_sequence, sequence_name
-from vis_annotate.synth.street_presets import DRIVING, DRIVING_PRESETS, DrivingConfig
 
 __all__ = [
     "DetectionNoise",

@@ -19,7 +19,7 @@ each object has ``track_id`` (as in ``<seq>.txt``), ``category_id`` (COCO: car 3
 forward, into the camera-0 frame); for each pair ``t -> t + 1`` ``T_o_onext`` (its pose at t + 1 in
 its own frame at t), ``obj_pose_1to2`` (the paper's ``P^k_{1->2}``, in camera t + 1: applied after
 the ego-motion it moves the object's points to their true place) and ``obj_pose_2to1``
-(``P^k_{2->1}``, in camera t); see :func:`~vis_annotate.synth.drive.object_motions`.
+(``P^k_{2->1}``, in camera t); see :func:`~vis_annotate.synth.driving.sequence.object_motions`.
 """
 
 from __future__ import annotations
@@ -37,11 +37,11 @@ from pycocotools import mask as mask_utils
 from vis_annotate import rle
 from vis_annotate.classes import COCO_NAMES
 from vis_annotate.instances import Detections
-from vis_annotate.synth.drive import DriveSequence, object_motions, render_drive
-from vis_annotate.synth.presets import PRESETS, STATIC_COCO_NAMES, DetectionNoise, SynthConfig, as_noise
+from vis_annotate.synth.driving.presets import DRIVING_PRESETS, DrivingConfig
+from vis_annotate.synth.driving.sequence import DriveSequence, object_motions, render_drive
+from vis_annotate.synth.driving.world import kitti_intrinsics
+from vis_annotate.synth.rectangles.presets import PRESETS, STATIC_COCO_NAMES, DetectionNoise, SynthConfig, as_noise
 from vis_annotate.synth.sequence import check_size, render_sequence
-from vis_annotate.synth.street_presets import DRIVING_PRESETS, DrivingConfig
-from vis_annotate.synth.world import kitti_intrinsics
 from vis_annotate.writers.atomic import write_json
 from vis_annotate.writers.mots import write_mots
 

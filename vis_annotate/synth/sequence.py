@@ -9,8 +9,8 @@ import numpy as np
 
 from vis_annotate.instances import Detections, TrackedInstances
 from vis_annotate.synth.detector import Detector
-from vis_annotate.synth.presets import NOISY, REFERENCE_HEIGHT, DetectionNoise, SynthConfig, as_config
-from vis_annotate.synth.scene import (
+from vis_annotate.synth.rectangles.presets import NOISY, REFERENCE_HEIGHT, DetectionNoise, SynthConfig, as_config
+from vis_annotate.synth.rectangles.scene import (
     Scene,
     background_texture,
     camera_path,
@@ -49,7 +49,7 @@ class AnnotatedObject(Protocol):
 @dataclass(frozen=True)
 class RenderedSequence:
     """What every synthetic sequence holds (the 2D :class:`SynthSequence` and the 3D
-    :class:`~vis_annotate.synth.drive.DriveSequence`): ``T`` frames of ``H x W``, their ground
+    :class:`~vis_annotate.synth.driving.sequence.DriveSequence`): ``T`` frames of ``H x W``, their ground
     truth and detections.
 
     Attributes:

@@ -23,10 +23,10 @@ import numpy as np
 from vis_annotate.classes import track_category
 from vis_annotate.instances import TrackedSequence, TrackInfo
 from vis_annotate.masks import BoxedMask, remove_overlaps
-from vis_annotate.track_config import TrackerConfig
+from vis_annotate.track.config import TrackerConfig
 
 if TYPE_CHECKING:
-    from vis_annotate.track import Track
+    from vis_annotate.track.tracker import Track
 
 __all__ = ["finish_tracks", "interpolate_gaps"]
 

@@ -46,10 +46,10 @@ from typing import TYPE_CHECKING, Any
 
 from vis_annotate.classes import COCO_NAMES
 from vis_annotate.instances import TrackedSequence, TrackInfo
-from vis_annotate.track_config import TrackerConfig
+from vis_annotate.track.config import TrackerConfig
 
 if TYPE_CHECKING:
-    from vis_annotate.track import Track
+    from vis_annotate.track.tracker import Track
 
 __all__ = ["KINDS", "Link", "ReviewRules", "review_list"]
 

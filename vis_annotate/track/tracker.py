@@ -27,9 +27,9 @@ consecutive-frame rule in the ways users of trackers ask for:
   another track took (the two never seen in one frame) is joined into it: one object, two fragments.
 
 The offline finish (gap filling, ``min_hits``, disjoint masks, ids by size) is
-:mod:`vis_annotate.track_finish`; every setting is a field of
-:class:`~vis_annotate.track_config.TrackerConfig`; the review list of the doubtful decisions is
-:mod:`vis_annotate.review`. A new cue is a new :class:`Cue` from
+:mod:`vis_annotate.track.finish`; every setting is a field of
+:class:`~vis_annotate.track.config.TrackerConfig`; the review list of the doubtful decisions is
+:mod:`vis_annotate.track.review`. A new cue is a new :class:`Cue` from
 :meth:`Track.motion_cues` (scored by aligned IoU) or a new affinity term in
 :meth:`MaskTracker._affinity`.
 """
@@ -43,12 +43,12 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from vis_annotate.classes import DEFAULT_CLASS_MAP
-from vis_annotate.flow import warp_masks
+from vis_annotate.flow.methods import warp_masks
 from vis_annotate.instances import Detections, TrackedSequence
 from vis_annotate.masks import BoxedMask, DetectionIndex, iou_matrix, remove_overlaps
-from vis_annotate.review import Link, review_list
-from vis_annotate.track_config import TrackerConfig
-from vis_annotate.track_finish import finish_tracks
+from vis_annotate.track.config import TrackerConfig
+from vis_annotate.track.finish import finish_tracks
+from vis_annotate.track.review import Link, review_list
 
 __all__ = [
     "TrackerConfig",
@@ -329,7 +329,7 @@ class MaskTracker:
         self._tracks = alive
 
     def _record_links(self, affinity: np.ndarray, flow_iou: np.ndarray, rows: list[int], cols: list[int]) -> None:
-        """Keep what the review list needs of this frame's links (:class:`~vis_annotate.review.Link`):
+        """Keep what the review list needs of this frame's links (:class:`~vis_annotate.track.review.Link`):
         each one's affinity, its best competitor in its row or column, and the flow cue's score
         (``flow_iou``, the ``[tracks, detections]`` flow cue :meth:`_affinity` scored)."""
         if not rows:
@@ -446,7 +446,7 @@ class MaskTracker:
         return tracked
 
     def review(self) -> list[dict]:
-        """The review list of the finished sequence (:mod:`vis_annotate.review`), worst doubt first.
+        """The review list of the finished sequence (:mod:`vis_annotate.track.review`), worst doubt first.
 
         Raises:
             RuntimeError: :meth:`finish` has not run.

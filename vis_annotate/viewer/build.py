@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 
 from vis_annotate import __version__
-from vis_annotate.occlusion import non_occluded
+from vis_annotate.flow.occlusion import non_occluded
 from vis_annotate.render import (
     OCCLUDED_COLOR,
     SequenceFiles,

@@ -26,7 +26,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-from vis_annotate.synth.presets import CLEAN, NOISY, DetectionNoise, Range, as_noise, check_ranges, store_tuples
+from vis_annotate.synth.rectangles.presets import CLEAN, NOISY, DetectionNoise, Range, as_noise, check_ranges, store_tuples
 
 __all__ = ["DRIVING", "DRIVING_PRESETS", "DrivingConfig", "as_driving_config"]
 

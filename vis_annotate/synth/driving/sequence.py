@@ -1,8 +1,8 @@
 """One synthetic 3D driving sequence rendered in memory: frames, depth, poses, object motion,
 visible ground truth and noisy detections.
 
-The street of :mod:`~vis_annotate.synth.street` is ray cast (:mod:`~vis_annotate.synth.world`)
-and shaded with the filtered textures of :mod:`~vis_annotate.synth.textures`, times a fixed
+The street of :mod:`~vis_annotate.synth.driving.street` is ray cast (:mod:`~vis_annotate.synth.driving.world`)
+and shaded with the filtered textures of :mod:`~vis_annotate.synth.driving.textures`, times a fixed
 Lambertian factor per face (light fixed to each box, so a turning car keeps its shading): a
 surface point looks the same in every frame that sees it, up to the sensor noise (``pixel_noise``)
 and the texture filtering of its footprint. The world frame is the frame of camera 0 (OpenCV axes).
@@ -20,11 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from vis_annotate.synth.detector import Detector
-from vis_annotate.synth.presets import CAR, REFERENCE_HEIGHT
-from vis_annotate.synth.sequence import RenderedSequence, annotate_frame, as_detections, check_size, sequence_name
-from vis_annotate.synth.street import FACADE_STYLES, StreetLayout, make_street
-from vis_annotate.synth.street_presets import DRIVING, DrivingConfig, as_driving_config
-from vis_annotate.synth.textures import (
+from vis_annotate.synth.driving.presets import DRIVING, DrivingConfig, as_driving_config
+from vis_annotate.synth.driving.street import FACADE_STYLES, StreetLayout, make_street
+from vis_annotate.synth.driving.textures import (
     SKY_ELEVATION,
     Texture,
     TextureAtlas,
@@ -36,7 +34,9 @@ from vis_annotate.synth.textures import (
     road_texture,
     sky_texture,
 )
-from vis_annotate.synth.world import Box, Plane, cast_rays, invert_pose, kitti_intrinsics, pixel_rays, project_boxes
+from vis_annotate.synth.driving.world import Box, Plane, cast_rays, invert_pose, kitti_intrinsics, pixel_rays, project_boxes
+from vis_annotate.synth.rectangles.presets import CAR, REFERENCE_HEIGHT
+from vis_annotate.synth.sequence import RenderedSequence, annotate_frame, as_detections, check_size, sequence_name
 
 __all__ = ["DriveSequence", "ObjectTruth", "object_motions", "render_drive"]
 
@@ -55,7 +55,7 @@ class ObjectTruth:
     Attributes:
         track_id: its track id in the ground truth, 0 if it never had ``gt_min_area`` visible pixels.
         category: COCO category id (car 3, person 1).
-        kind: how it moves (:class:`~vis_annotate.synth.street.Mover`).
+        kind: how it moves (:class:`~vis_annotate.synth.driving.street.Mover`).
         size: ``(width, height, length)`` of its box along its own x, y, z axes, m.
         T_w_o: ``[T, 4, 4]`` its pose in each frame: maps object points (origin at the box centre,
             x right, y down, z forward) into the world (camera-0) frame.

@@ -1,6 +1,6 @@
 """The layout of a synthetic driving sequence: road, camera path, buildings, poles and traffic.
 
-Everything is placed in the map frame of :mod:`~vis_annotate.synth.road` (ground ``y = 0``, y down)
+Everything is placed in the map frame of :mod:`~vis_annotate.synth.driving.road` (ground ``y = 0``, y down)
 from one random generator, in metres and frames, independent of the image size. Objects are boxes
 whose frame has its origin at the box centre, x to the object's right, y down, z forward (a car's
 heading); their size is ``(width, height, length)`` along (x, y, z).
@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vis_annotate.synth.presets import CAR, PERSON
-from vis_annotate.synth.road import CrossSection, Path, Road, pose_matrix
-from vis_annotate.synth.street_presets import DrivingConfig
+from vis_annotate.synth.driving.presets import DrivingConfig
+from vis_annotate.synth.driving.road import CrossSection, Path, Road, pose_matrix
+from vis_annotate.synth.rectangles.presets import CAR, PERSON
 
 __all__ = ["Building", "Mover", "StreetLayout", "make_street"]
 

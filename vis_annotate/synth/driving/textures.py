@@ -18,7 +18,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from vis_annotate.synth.road import CrossSection
+from vis_annotate.synth.driving.road import CrossSection
 
 __all__ = [
     "Texture",
@@ -377,7 +377,7 @@ def car_textures(rng: np.random.Generator, size: tuple[float, float, float]) -> 
     Args:
         size: ``(width, height, length)`` of the car's box, m.
 
-    Face coordinates follow :mod:`~vis_annotate.synth.world`: sides ``(z, y)`` from the back and the
+    Face coordinates follow :mod:`~vis_annotate.synth.driving.world`: sides ``(z, y)`` from the back and the
     roof down, front and back ``(x, y)``, top ``(x, z)``.
     """
     w, h, length = size

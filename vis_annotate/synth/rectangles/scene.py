@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from vis_annotate.synth.presets import CAR, MAX_OBJECTS, PERSON, SynthConfig
+from vis_annotate.synth.rectangles.presets import CAR, MAX_OBJECTS, PERSON, SynthConfig
 
 __all__ = [
     "Scene",
