@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import vis_annotate.masks
-import vis_annotate.track
+import vis_annotate.track.matching
 from vis_annotate.flow import DISFlow
-from vis_annotate.masks import BoxedMask, _overlap, box_array, boxes_overlap
+from vis_annotate.masks import BoxedMask, overlap, box_array, boxes_overlap
 from vis_annotate.occlusion import non_occluded
 from vis_annotate.synth import render_sequence
 from vis_annotate.track import MaskTracker
@@ -21,7 +21,7 @@ def pairwise(a: list[BoxedMask], b: list[BoxedMask], grow: np.ndarray) -> np.nda
         for j, q in enumerate(b):
             if p.box is not None and q.box is not None:
                 y0, y1, x0, x1 = p.box
-                out[i, j] = _overlap((y0 - g, y1 + g, x0 - g, x1 + g), q.box) is not None
+                out[i, j] = overlap((y0 - g, y1 + g, x0 - g, x1 + g), q.box) is not None
     return out
 
 
@@ -80,7 +80,8 @@ def test_results_are_those_of_scoring_every_pair(preset, monkeypatch):
     def present(a, b, grow=0):
         return (a[:, 1] > a[:, 0])[:, None] & (b[:, 1] > b[:, 0])[None, :]
 
-    monkeypatch.setattr(vis_annotate.masks, "boxes_overlap", present)
+    for module in (vis_annotate.masks, vis_annotate.track.matching):
+        monkeypatch.setattr(module, "boxes_overlap", present)
     unfiltered, unfiltered_review, unfiltered_affinities = track(seq, flows, monkeypatch)
 
     assert sum(a.size for a in affinities) > 50 * len(affinities)

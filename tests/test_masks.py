@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from vis_annotate.masks import BoxedMask, DetectionIndex, bbox, box_array, boxes_overlap, iou_matrix, remove_overlaps
+from vis_annotate.masks import BoxedMask, bbox, box_array, boxes_overlap, iou_matrix, remove_overlaps
+from vis_annotate.track.matching import DetectionIndex
 
 H, W = 30, 40
 

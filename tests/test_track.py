@@ -7,6 +7,7 @@ import pytest
 from scenes import Box, Scene, id_of
 
 import vis_annotate.masks as masks_module
+import vis_annotate.track.matching as match_module
 from vis_annotate.instances import Detections
 from vis_annotate.masks import BoxedMask
 from vis_annotate.track import MaskTracker, TrackerConfig, canonical_order, match, track_sequence
@@ -305,16 +306,18 @@ def test_box_prefilter_scores_only_nearby_pairs_and_changes_nothing(monkeypatch)
     boxes = [Box(CAR, x=4 + 20 * (i % 16), y=4 + 20 * (i // 16), w=10, h=8, vx=2) for i in range(96)]
     scene = Scene(frames=4, boxes=boxes, height=124, width=330)
     scored = []
-    intersection = masks_module._intersection
-    monkeypatch.setattr(
-        masks_module, "_intersection", lambda a, b, valid=None: scored.append(1) or intersection(a, b, valid)
-    )
+    intersection = masks_module.intersection
+    for module in (masks_module, match_module):
+        monkeypatch.setattr(
+            module, "intersection", lambda a, b, valid=None: scored.append(1) or intersection(a, b, valid)
+        )
     filtered = run(scene)
     pairs, scored[:] = len(scored), []
     # Mask IoU is counted for a few pairs per car and frame (the detections' own duplicate check
     # and the review's flow score of each link included), not for the 96 x 96 pairs of each frame.
     assert pairs < 6 * 96 * scene.frames
-    monkeypatch.setattr(masks_module, "boxes_overlap", lambda a, b, margin=0: np.ones((len(a), len(b)), bool))
+    for module in (masks_module, match_module):
+        monkeypatch.setattr(module, "boxes_overlap", lambda a, b, margin=0: np.ones((len(a), len(b)), bool))
     unfiltered = run(scene)
     assert len(scored) > 96 * 96
     for a, b in zip(filtered, unfiltered):

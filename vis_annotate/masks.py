@@ -14,7 +14,17 @@ from functools import cached_property
 import cv2
 import numpy as np
 
-__all__ = ["Box", "BoxedMask", "DetectionIndex", "bbox", "box_array", "boxes_overlap", "iou_matrix", "remove_overlaps"]
+__all__ = [
+    "Box",
+    "BoxedMask",
+    "bbox",
+    "box_array",
+    "boxes_overlap",
+    "intersection",
+    "iou_matrix",
+    "overlap",
+    "remove_overlaps",
+]
 
 Box = tuple[int, int, int, int]
 
@@ -28,7 +38,7 @@ def bbox(mask: np.ndarray) -> Box | None:
     return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
 
 
-def _overlap(a: Box, b: Box) -> tuple[slice, slice] | None:
+def overlap(a: Box, b: Box) -> tuple[slice, slice] | None:
     """The intersection of two boxes as frame slices, None when they do not overlap."""
     y0, y1, x0, x1 = max(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), min(a[3], b[3])
     if y0 < y1 and x0 < x1:
@@ -168,11 +178,11 @@ class BoxedMask:
         return out
 
 
-def _intersection(a: BoxedMask, b: BoxedMask, valid: np.ndarray | None = None) -> int:
+def intersection(a: BoxedMask, b: BoxedMask, valid: np.ndarray | None = None) -> int:
     """Pixels in both masks (and in ``valid`` ``[H, W]``, when given)."""
     if a.box is None or b.box is None:
         return 0
-    win = _overlap(a.box, b.box)
+    win = overlap(a.box, b.box)
     if win is None:
         return 0
     both = a.within(win) & b.within(win)
@@ -186,7 +196,7 @@ def iou_matrix(a: Sequence[BoxedMask], b: Sequence[BoxedMask]) -> np.ndarray:
     out = np.zeros((len(a), len(b)))
     for i, j in zip(*np.nonzero(boxes_overlap(box_array(a), box_array(b)))):
         p, q = a[i], b[j]
-        inter = _intersection(p, q)
+        inter = intersection(p, q)
         if inter:
             out[i, j] = inter / (p.area + q.area - inter)
     return out
@@ -217,158 +227,3 @@ def remove_overlaps(masks: Sequence[BoxedMask], priority: np.ndarray) -> list[Bo
             out[i] = BoxedMask.from_window(free, m.box[0], m.box[2], m.size)
         taken[win] |= free
     return out
-
-
-class DetectionIndex:
-    """The disjoint detections of one frame, indexed once for the scores of many predictions.
-
-    Both scores leave out of a prediction's union with detection ``j`` the pixels that fall on
-    *another* detection: they are hidden by (or belong to) that other object, so a partly occluded
-    object still matches its visible part. With ``U`` the union of all detections,
-    ``IoU_ij = |p_i & d_j| / (|p_i - U| + |d_j|)``, the plain IoU when ``p_i`` touches no other
-    detection.
-
-    Args:
-        masks: ``M`` detections of one frame, pairwise disjoint.
-        size: ``(H, W)`` of the frame.
-    """
-
-    #: Detections this close (pixels) are touching: a 1-px boundary error on both sides opens a gap of 2.
-    TOUCH_GAP = 2
-
-    def __init__(self, masks: Sequence[BoxedMask], size: tuple[int, int]):
-        self.masks = list(masks)
-        self.size = size
-        self.boxes = box_array(self.masks)
-        self.owner = np.full(size, -1, np.int32)  # detection index of each pixel, -1 none
-        for j, m in enumerate(self.masks):
-            if m.box is not None:
-                win = (slice(m.box[0], m.box[1]), slice(m.box[2], m.box[3]))
-                self.owner[win][m.crop] = j
-        self.free = self.owner < 0
-
-    def __len__(self) -> int:
-        return len(self.masks)
-
-    @cached_property
-    def centroids(self) -> np.ndarray:
-        """``[M, 2]`` centroids (x, y) of the detections."""
-        return np.array([m.centroid() for m in self.masks]).reshape(len(self.masks), 2)
-
-    def touches_others(self, j: int) -> bool:
-        """Whether detection ``j`` touches the image border or comes within :attr:`TOUCH_GAP` pixels
-        of another detection."""
-        m = self.masks[j]
-        if m.box is None:
-            return False
-        h, w = self.size
-        y0, y1, x0, x1 = m.box
-        if y0 == 0 or x0 == 0 or y1 == h or x1 == w:
-            return True
-        g = self.TOUCH_GAP
-        win = (slice(max(y0 - g, 0), min(y1 + g, h)), slice(max(x0 - g, 0), min(x1 + g, w)))
-        around = np.zeros((win[0].stop - win[0].start, win[1].stop - win[1].start), np.uint8)
-        around[y0 - win[0].start : y1 - win[0].start, x0 - win[1].start : x1 - win[1].start] = m.crop
-        grown = cv2.dilate(around, np.ones((2 * g + 1, 2 * g + 1), np.uint8)).astype(bool)
-        near = self.owner[win][grown]
-        return bool(((near >= 0) & (near != j)).any())
-
-    def iou(
-        self, pred: Sequence[BoxedMask], valid: np.ndarray | None = None, candidates: np.ndarray | None = None
-    ) -> np.ndarray:
-        """``[N, M]`` occlusion-aware IoU of ``N`` predictions, counted on ``valid`` ``[H, W]`` pixels.
-
-        Args:
-            pred: ``N`` predictions.
-            valid: ``[H, W]`` bool, the pixels that count (default all).
-            candidates: ``[N, M]`` bool, the pairs to score (default all); the others stay 0.
-        """
-        n, m = len(pred), len(self.masks)
-        out = np.zeros((n, m))
-        if n == 0 or m == 0:
-            return out
-        candidates = self._near(pred, 0, candidates)
-        free = self.free if valid is None else self.free & valid
-        det_area = [d.area if valid is None else _intersection(d, d, valid) for d in self.masks]
-        for i, p in enumerate(pred):
-            outside = None
-            for j in np.flatnonzero(candidates[i]):
-                d = self.masks[j]
-                inter = _intersection(p, d, valid)
-                if inter:
-                    if outside is None:
-                        box = (slice(p.box[0], p.box[1]), slice(p.box[2], p.box[3]))
-                        outside = np.count_nonzero(p.crop & free[box])
-                    out[i, j] = inter / (outside + det_area[j])
-        return out
-
-    def _best_shift(self, p: BoxedMask, j: int, radius: int) -> float:
-        """The best IoU with detection ``j`` of the prediction ``p`` moved by an integer shift within
-        ``radius``, found by hill-climbing from no shift over the 8-neighbourhood (IoU is unimodal
-        in the shift for the compact shapes we move). Pixels moved out of the frame count for
-        neither side."""
-        r, (h, w) = radius, self.size
-        y0, y1, x0, x1 = p.box
-        # The detection and the free pixels over the box grown by r, 0 outside the frame.
-        wy, wx, shape = y0 - r, x0 - r, (y1 - y0 + 2 * r, x1 - x0 + 2 * r)
-        inside = (max(wy, 0), min(wy + shape[0], h), max(wx, 0), min(wx + shape[1], w))
-        free = np.zeros(shape, bool)
-        free[inside[0] - wy : inside[1] - wy, inside[2] - wx : inside[3] - wx] = self.free[
-            inside[0] : inside[1], inside[2] : inside[3]
-        ]
-        det, d = np.zeros(shape, bool), self.masks[j]
-        hit = _overlap(inside, d.box)
-        if hit is None:
-            return 0.0
-        det[hit[0].start - wy : hit[0].stop - wy, hit[1].start - wx : hit[1].stop - wx] = d.within(hit)
-        ch, cw = p.crop.shape
-
-        def iou(dy: int, dx: int) -> float:
-            at = (slice(dy + r, dy + r + ch), slice(dx + r, dx + r + cw))
-            inter = np.count_nonzero(p.crop & det[at])
-            return inter / (np.count_nonzero(p.crop & free[at]) + d.area) if inter else 0.0
-
-        pos, best = (0, 0), iou(0, 0)
-        seen = {pos}
-        while True:
-            step = None
-            for dy in (-1, 0, 1):
-                for dx in (-1, 0, 1):
-                    cand = (pos[0] + dy, pos[1] + dx)
-                    if cand in seen or max(abs(cand[0]), abs(cand[1])) > radius:
-                        continue
-                    seen.add(cand)
-                    value = iou(*cand)
-                    if value > best:
-                        best, step = value, cand
-            if step is None:
-                return best
-            pos = step
-
-    def aligned_iou(
-        self, pred: Sequence[BoxedMask], radius: int | Sequence[int], candidates: np.ndarray | None = None
-    ) -> np.ndarray:
-        """``[N, M]`` occlusion-aware IoU, each prediction moved by the integer shift within
-        ``radius`` pixels (in x and y) that fits each detection best: a predicted position is
-        uncertain by a pixel or two, which decides the IoU of thin objects.
-
-        Args:
-            pred: ``N`` predictions.
-            radius: largest shift tried, pixels: one for all predictions, or ``[N]``.
-            candidates: ``[N, M]`` bool, the pairs to score (default all); the others stay 0.
-        """
-        n, m = len(pred), len(self.masks)
-        out = np.zeros((n, m))
-        if n == 0 or m == 0:
-            return out
-        radii = [radius] * n if isinstance(radius, int) else list(radius)
-        for i, j in zip(*np.nonzero(self._near(pred, radii, candidates))):
-            out[i, j] = self._best_shift(pred[i], j, radii[i])
-        return out
-
-    def _near(self, pred: Sequence[BoxedMask], grow: int | Sequence[int], candidates: np.ndarray | None) -> np.ndarray:
-        """``[N, M]`` bool: the ``candidates`` (default all) whose prediction's box, grown by
-        ``grow``, overlaps the detection's box; every other pair scores 0, so its masks are not
-        compared (with hundreds of detections a frame, almost every pair)."""
-        near = boxes_overlap(box_array(pred), self.boxes, np.asarray(grow))
-        return near if candidates is None else near & candidates

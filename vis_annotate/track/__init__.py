@@ -1,6 +1,13 @@
-"""The tracker: linking instance masks through time (:mod:`.tracker`), its settings
-(:mod:`.config`), the offline finish (:mod:`.finish`) and the review list of its doubtful
-decisions (:mod:`.review`)."""
+"""The tracker: linking instance masks through time (:mod:`.tracker`), from the bottom up.
+
+- :mod:`.config`: every setting (:class:`TrackerConfig`), light to import.
+- :mod:`.state`: one followed object (:class:`Track`, its observations and motion cues).
+- :mod:`.matching`: the box pre-filter and scores of a frame's detections, the one-to-one
+  assignment, canonical order, duplicate suppression.
+- :mod:`.finish`: the offline finish (gap filling, ``min_hits``, disjoint masks, ids by size).
+- :mod:`.review`: the review list of the doubtful decisions.
+- :mod:`.tracker`: :class:`MaskTracker`, which uses all of them.
+"""
 
 from vis_annotate import lazy_face
 
@@ -8,16 +15,9 @@ __getattr__, __all__ = lazy_face(
     __name__,
     {
         "config": ["TrackerConfig", "tracker_fields"],
-        "tracker": [
-            "Observation",
-            "Cue",
-            "Track",
-            "MaskTracker",
-            "track_sequence",
-            "match",
-            "canonical_order",
-            "suppress_duplicates",
-        ],
+        "state": ["Observation", "Cue", "Track", "boundary_variants"],
+        "matching": ["DetectionIndex", "match", "canonical_order", "suppress_duplicates"],
+        "tracker": ["MaskTracker", "track_sequence"],
         "finish": ["finish_tracks", "interpolate_gaps"],
         "review": ["KINDS", "Link", "ReviewRules", "review_list"],
     },

@@ -16,7 +16,6 @@ Once every frame has been linked (:mod:`vis_annotate.track`), we know where each
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,9 +23,7 @@ from vis_annotate.classes import track_category
 from vis_annotate.instances import TrackedSequence, TrackInfo
 from vis_annotate.masks import BoxedMask, remove_overlaps
 from vis_annotate.track.config import TrackerConfig
-
-if TYPE_CHECKING:
-    from vis_annotate.track.tracker import Track
+from vis_annotate.track.state import Track
 
 __all__ = ["finish_tracks", "interpolate_gaps"]
 

@@ -42,14 +42,12 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from vis_annotate.classes import COCO_NAMES
 from vis_annotate.instances import TrackedSequence, TrackInfo
 from vis_annotate.track.config import TrackerConfig
-
-if TYPE_CHECKING:
-    from vis_annotate.track.tracker import Track
+from vis_annotate.track.state import Track
 
 __all__ = ["KINDS", "Link", "ReviewRules", "review_list"]
 

@@ -36,210 +36,22 @@ The offline finish (gap filling, ``min_hits``, disjoint masks, ids by size) is
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from vis_annotate.classes import DEFAULT_CLASS_MAP
 from vis_annotate.flow.methods import warp_masks
 from vis_annotate.instances import Detections, TrackedSequence
-from vis_annotate.masks import BoxedMask, DetectionIndex, iou_matrix, remove_overlaps
+from vis_annotate.masks import BoxedMask, remove_overlaps
 from vis_annotate.track.config import TrackerConfig
 from vis_annotate.track.finish import finish_tracks
+from vis_annotate.track.matching import DetectionIndex, canonical_order, match, suppress_duplicates
 from vis_annotate.track.review import Link, review_list
+from vis_annotate.track.state import Observation, Track, boundary_variants
 
-__all__ = [
-    "TrackerConfig",
-    "Observation",
-    "Cue",
-    "Track",
-    "MaskTracker",
-    "track_sequence",
-    "match",
-    "canonical_order",
-    "suppress_duplicates",
-]
-
-
-@dataclass(frozen=True)
-class Observation:
-    """A detection matched to a track in one frame.
-
-    Attributes:
-        mask: the detection's mask (disjoint from the frame's other detections).
-        category: its COCO category id.
-        score: its confidence.
-    """
-
-    mask: BoxedMask
-    category: int
-    score: float
-
-
-@dataclass(frozen=True)
-class Cue:
-    """One motion cue's prediction of a track in the current frame.
-
-    Attributes:
-        name: what moved the mask there (``"median flow"``, ``"velocity"``).
-        mask: the predicted mask.
-        radius: pixels its position is uncertain by: it is aligned to each detection by up to this.
-    """
-
-    name: str
-    mask: BoxedMask
-    radius: int
-
-
-class Track:
-    """One object followed through the frames.
-
-    It starts on a detection that no track matched; :meth:`advance` carries it into each new frame
-    with the flow and :meth:`observe` takes the detection matched to it there. In the frames
-    without a match it is lost.
-
-    Args:
-        uid: creation number (ids are reassigned by size at the end).
-        group: class id; detections of other class ids never link.
-        t: the frame it starts in.
-        first: the detection it starts on.
-
-    Attributes:
-        observations: frame -> the detection matched there.
-        last_frame: the last frame it was observed in.
-        mask: the last observation's mask, and ``mask_c`` its ``[2]`` centroid (x, y).
-        carried: ``mask`` carried by the flow into the current frame.
-        shape: the last observation that looked whole (not occluded or cut off), seen in
-            ``shape_frame``, and ``shape_c`` its centroid.
-        velocity: ``[2]`` (x, y) pixels per frame, None until known.
-        confirmed: velocity updates from two whole observations (not from the flow).
-    """
-
-    def __init__(self, uid: int, group: int, t: int, first: Observation):
-        c = first.mask.centroid()
-        self.uid, self.group = uid, group
-        self.observations: dict[int, Observation] = {t: first}
-        self.last_frame = t
-        self.mask, self.mask_c = first.mask, c
-        self.carried = first.mask
-        self.shape, self.shape_frame, self.shape_c = first.mask, t, c
-        self.velocity: np.ndarray | None = None
-        self.confirmed = 0
-
-    def advance(self, carried: BoxedMask, flow: np.ndarray, t: int) -> None:
-        """Move into frame ``t``: ``carried`` is the mask warped by the flow; a track seen once (in
-        the frame before) takes its first velocity guess from the median flow ``[H, W, 2]`` inside it."""
-        if self.velocity is None and self.last_frame == t - 1 and self.mask.box is not None:
-            y0, y1, x0, x1 = self.mask.box
-            self.velocity = np.median(flow[y0:y1, x0:x1][self.mask.crop], axis=0).astype(np.float64)
-        self.carried = carried
-
-    def motion_cues(self, t: int, config: TrackerConfig) -> list[Cue]:
-        """The motion cues' predictions of the track in frame ``t`` (the flow warp is :attr:`carried`)."""
-        r = config.align_radius
-        cues = []
-        c = self.carried.centroid()
-        if not np.isnan(c).any():
-            moved = self.mask.shifted(*(c - self.mask_c))
-            cues += [Cue("median flow", m, r) for m in boundary_variants(moved, config)]
-        if self.velocity is not None:
-            dt = t - self.shape_frame
-            radius = min(r + config.align_growth * (dt - 1), config.align_growth_limit * r)
-            moved = self.shape.shifted(*(self.velocity * dt))
-            cues += [Cue("velocity", m, radius) for m in boundary_variants(moved, config)]
-        return cues
-
-    def expected_position(self, t: int, config: TrackerConfig) -> tuple[np.ndarray, float]:
-        """Where the shape cue expects the track's centroid in frame ``t`` (``[2]`` x, y), and by
-        how many pixels (sigma) that may be off."""
-        y0, y1, x0, x1 = self.shape.box
-        size = max(y1 - y0, x1 - x0)
-        dt = t - self.shape_frame
-        expected = self.shape_c + (self.velocity * dt if self.velocity is not None else 0.0)
-        if self.confirmed:
-            sigma = config.shape_spread * size + config.shape_spread_px
-        else:
-            sigma = config.shape_spread_unconfirmed * size + config.shape_spread_unconfirmed_px
-        return expected, sigma * np.sqrt(dt)
-
-    def observe(self, obs: Observation, t: int, touching: bool, config: TrackerConfig) -> None:
-        """Take ``obs`` as the track's detection in frame ``t``; ``touching``: it touches another
-        detection or the image border (so it may be partial)."""
-        c = obs.mask.centroid()
-        # A partial view (occluded by a neighbour, or much smaller than the track's shape) would
-        # bias the velocity through its centroid and the next prediction through its shape: it
-        # updates neither.
-        fraction = config.whole_fraction if touching else config.noise_fraction
-        if obs.mask.area >= fraction * self.shape.area:
-            v_new = (c - self.shape_c) / (t - self.shape_frame)
-            a = config.velocity_smoothing
-            self.velocity = (
-                v_new if self.velocity is None or not self.confirmed else a * v_new + (1 - a) * self.velocity
-            )
-            self.shape, self.shape_frame, self.shape_c = obs.mask, t, c
-            self.confirmed += 1
-        self.mask, self.mask_c = obs.mask, c
-        self.carried = obs.mask
-        self.last_frame = t
-        self.observations[t] = obs
-
-
-def boundary_variants(mask: BoxedMask, config: TrackerConfig) -> list[BoxedMask]:
-    """``mask``, and grown and shrunk by ``config.boundary_px`` on each side of its box."""
-    if mask.box is None or not config.boundary_px:
-        return [mask]
-    h, w = mask.crop.shape
-    b = 2 * config.boundary_px
-    return [mask, mask.resized(h + b, w + b), mask.resized(h - b, w - b)]
-
-
-def match(affinity: np.ndarray, tau: float, tie_break: np.ndarray | None = None) -> tuple[list[int], list[int]]:
-    """One-to-one (row, column) pairs with affinity above ``tau``, by an optimal assignment.
-
-    Inadmissible pairs cost one more than any admissible pair gains, so the assignment makes as
-    many pairs as it can, then maximises their total affinity (a greedy pass over sorted pairs
-    does neither). With two candidates this is the paper's mutual-best rule.
-
-    Args:
-        affinity: ``[N, M]``.
-        tau: pairs need ``affinity > tau``.
-        tie_break: ``[N]``, a tiny bonus per row for exact ties (higher wins).
-
-    Returns:
-        Matched row indices and column indices, in the same order.
-    """
-    admissible = affinity > tau
-    if not admissible.any():
-        return [], []
-    score = affinity if tie_break is None else affinity + 1e-6 * tie_break[:, None]
-    rows, cols = linear_sum_assignment(np.where(admissible, score, -1.0), maximize=True)
-    keep = admissible[rows, cols]
-    return rows[keep].tolist(), cols[keep].tolist()
-
-
-def canonical_order(masks: Sequence[BoxedMask], category_ids: np.ndarray, scores: np.ndarray) -> np.ndarray:
-    """``[N]`` order of a frame's detections by a key of their content (area, then box, class,
-    score), not by the order they arrived in."""
-    a = np.array([m.area for m in masks], dtype=np.int64)
-    y0 = np.array([m.box[0] if m.box else -1 for m in masks], dtype=np.int64)
-    x0 = np.array([m.box[2] if m.box else -1 for m in masks], dtype=np.int64)
-    return np.lexsort((-np.asarray(scores), np.asarray(category_ids), x0, y0, -a))
-
-
-def suppress_duplicates(masks: Sequence[BoxedMask], scores: np.ndarray, iou: float) -> np.ndarray:
-    """Sorted indices of the detections kept when those whose mask IoU with a higher-scored
-    detection exceeds ``iou`` are dropped."""
-    if len(masks) < 2:
-        return np.arange(len(masks))
-    order = np.argsort(-np.asarray(scores), kind="stable")
-    ious = iou_matrix(masks, masks)
-    keep: list[int] = []
-    for i in order:
-        if (ious[i, keep] <= iou).all():
-            keep.append(int(i))
-    return np.sort(keep)
+__all__ = ["MaskTracker", "track_sequence"]
 
 
 @dataclass(frozen=True)
