@@ -18,6 +18,7 @@ from synth_runs import synth_config as config
 from vis_annotate import annotate, runner
 from vis_annotate.cli import main
 from vis_annotate.config import RunConfig, resolve_config
+from vis_annotate.run import threads
 from vis_annotate.runner import STATE, run
 from vis_annotate.synth import generate
 
@@ -56,7 +57,7 @@ def batched(synth, tmp_path_factory) -> Path:
 
 
 class _Recorder:
-    """Stand-ins for the stages that :class:`annotate._Lookahead` calls, recording the frames of each call."""
+    """Stand-ins for the stages that :class:`threads.Lookahead` calls, recording the frames of each call."""
 
     def __init__(self) -> None:
         self.segmented: list[list[int]] = []
@@ -75,7 +76,7 @@ class _Recorder:
 @pytest.mark.parametrize("batch", range(1, 5))
 def test_lookahead_gives_each_frame_its_detections_and_the_flows_into_it(frames, batch):
     stages = _Recorder()
-    ahead = annotate._Lookahead(frames, batch, lambda t: f"rgb{t}", stages.segment, stages.pairs)
+    ahead = threads.Lookahead(frames, batch, lambda t: f"rgb{t}", stages.segment, stages.pairs)
     try:
         got = list(ahead)
     finally:
@@ -93,7 +94,7 @@ def test_lookahead_raises_a_read_error_first():
             raise ValueError("frame 4 is broken")
         return t
 
-    ahead = annotate._Lookahead(8, 3, read, lambda ts, rgbs: rgbs, lambda ts, a, b: list(zip(a, b)))
+    ahead = threads.Lookahead(8, 3, read, lambda ts, rgbs: rgbs, lambda ts, a, b: list(zip(a, b)))
     seen = []
     with pytest.raises(ValueError, match="frame 4 is broken"):
         for rgb, _, _ in ahead:
@@ -104,8 +105,8 @@ def test_lookahead_raises_a_read_error_first():
 
 def test_imported_detections_and_dis_take_a_frame_at_a_time(synth, tmp_path, monkeypatch):
     sizes = []
-    real = annotate._Lookahead
-    monkeypatch.setattr(annotate, "_Lookahead", lambda n, batch, *a: sizes.append(batch) or real(n, batch, *a))
+    real = threads.Lookahead
+    monkeypatch.setattr(annotate, "Lookahead", lambda n, batch, *a: sizes.append(batch) or real(n, batch, *a))
     run(config(synth, tmp_path, batch_size=3), progress=False)
     assert sizes == [1, 1]
 

@@ -10,9 +10,9 @@ produced each stage's output (``stages``: models, weights hashes, device) and th
 
 The stages overlap on threads (OpenCV, numpy's large operations, file I/O and torch release the
 GIL): frames are read, segmented and their flows computed ahead of the tracker, ``batch_size``
-frames at a time where a model runs (:class:`_Lookahead`), files are
-written behind it (:class:`BackgroundWriter`), and :func:`annotate_sequences` writes one
-sequence's final files while it links the next.
+frames at a time where a model runs, files are written behind it
+(:mod:`vis_annotate.run.threads`), and :func:`annotate_sequences` writes one sequence's final
+files while it links the next.
 """
 
 from __future__ import annotations
@@ -20,12 +20,9 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import threading
-import time
-from collections import Counter, deque
-from collections.abc import Callable, Iterable, Iterator
+from collections import Counter
+from collections.abc import Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +33,7 @@ from vis_annotate.flow.occlusion import non_occluded
 from vis_annotate.instances import Detections, TrackedSequence
 from vis_annotate.run.plan import PlannedSequence, state_dir
 from vis_annotate.run.stages import describe, flow_method, segmenter
+from vis_annotate.run.threads import BackgroundWriter, Lookahead, PairFlows, StageTimer
 from vis_annotate.track.tracker import MaskTracker
 from vis_annotate.writers.atomic import write_json
 from vis_annotate.writers.instadm import read_flow, write_cam, write_flow, write_image, write_segmentation
@@ -44,55 +42,9 @@ from vis_annotate.writers.mots import write_mots
 from vis_annotate.writers.tracks import write_tracks
 from vis_annotate.writers.ytvis import ytvis_sequence
 
-__all__ = ["annotate_sequence", "annotate_sequences", "StageTimer", "BackgroundWriter"]
+__all__ = ["annotate_sequence", "annotate_sequences"]
 
 log = logging.getLogger(__name__)
-
-
-class StageTimer:
-    """Seconds spent per stage; thread-safe, since writes are timed on the writer's thread."""
-
-    def __init__(self) -> None:
-        self.seconds: Counter[str] = Counter()
-        self._lock = threading.Lock()
-
-    def __call__(self, stage: str, fn: Callable, *args):
-        """``fn(*args)``, its time added to ``stage``."""
-        t0 = time.perf_counter()
-        result = fn(*args)
-        with self._lock:
-            self.seconds[stage] += time.perf_counter() - t0
-        return result
-
-
-class BackgroundWriter:
-    """File writes on a thread, overlapping the next frame's computation (encoding and file I/O
-    release the GIL).
-
-    At most ``max_pending`` writes wait, which bounds the memory they hold. The first failure is
-    raised by the :meth:`submit` that finds it done or by :meth:`close`, which waits for every
-    write and stops the thread either way.
-    """
-
-    def __init__(self, timer: StageTimer, max_pending: int = 16) -> None:
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vis-annotate-write")
-        self._pending: deque[Future] = deque()
-        self._timer = timer
-        self._max_pending = max_pending
-
-    def submit(self, fn: Callable, *args) -> None:
-        """Queue ``fn(*args)``; waits while ``max_pending`` writes are queued."""
-        self._pending.append(self._pool.submit(self._timer, "write", fn, *args))
-        while len(self._pending) > self._max_pending:
-            self._pending.popleft().result()
-
-    def close(self) -> None:
-        """Wait for every queued write; raise the first failure."""
-        try:
-            while self._pending:
-                self._pending.popleft().result()
-        finally:
-            self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _remove_stale(folder: Path, suffix: str, keep: set[str]) -> None:
@@ -139,80 +91,6 @@ class _FlowCache:
         """Record the key once the flows on disk are the ones it describes."""
         if not self.complete:
             write_json(self.marker, self.key)
-
-
-@dataclass(frozen=True)
-class _PairFlows:
-    """The flows between frames t-1 and t."""
-
-    forward: np.ndarray  # [H, W, 2] t-1 -> t
-    backward: np.ndarray  # [H, W, 2] t -> t-1
-    computed: bool  # False: read back from the cache
-
-
-class _Lookahead:
-    """Frames, their detections and the flows into them, made ahead of the tracker on threads of
-    their own, a batch of frames at a time: while the tracker links batch k, batches k+1 and k+2
-    are read, segmented and their flows computed (a model on a GPU takes a batch in one pass;
-    OpenCV and torch release the GIL, so CPU stages overlap too).
-
-    One thread reads the frames, in order; one segments batches, one computes the flows of
-    batches of consecutive pairs (the pair into a batch's first frame included).
-
-    Iterate for ``(rgb, detections, flows)`` per frame, ``flows`` None for frame 0; close to stop
-    the threads.
-
-    Args:
-        frames: number of frames.
-        batch: frames per batch.
-        read: frame ``t`` -> ``[H, W, 3]`` uint8 (checks its size).
-        segment: ``(frame indices, their frames)`` -> their detections.
-        pairs: ``(t of each pair, frames t - 1, frames t)`` -> the flows between them.
-    """
-
-    _AHEAD = 2  # batches made ahead of the one the tracker links
-
-    def __init__(
-        self,
-        frames: int,
-        batch: int,
-        read: Callable[[int], np.ndarray],
-        segment: Callable[[list[int], list[np.ndarray]], list[Detections]],
-        pairs: Callable[[list[int], list[np.ndarray], list[np.ndarray]], list[_PairFlows]],
-    ) -> None:
-        self._frames, self._batch = frames, batch
-        self._read, self._segment, self._pairs = read, segment, pairs
-        self._reader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vis-annotate-read")
-        self._segmenter = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vis-annotate-segment")
-        self._flows = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vis-annotate-flow")
-        self._last: Future | None = None  # the read of the last frame submitted
-
-    def __iter__(self) -> Iterator[tuple[np.ndarray, Detections, _PairFlows | None]]:
-        starts = range(0, self._frames, self._batch)
-        batches = [list(range(s, min(s + self._batch, self._frames))) for s in starts]
-        ahead = deque(self._submit(b) for b in batches[: self._AHEAD])
-        for k, ts in enumerate(batches):
-            if k + self._AHEAD < len(batches):
-                ahead.append(self._submit(batches[k + self._AHEAD]))
-            reads, detections, flows = ahead.popleft()
-            rgbs = [r.result() for r in reads]  # a read error first: it is the cause of the others
-            yield from zip(rgbs, detections.result(), [None] * (ts[0] == 0) + flows.result())
-
-    def _submit(self, ts: list[int]) -> tuple[list[Future], Future, Future]:
-        reads = [self._reader.submit(self._read, t) for t in ts]
-        detections = self._segmenter.submit(lambda: self._segment(ts, [r.result() for r in reads]))
-        frames = [self._last, *reads] if self._last is not None else reads
-        firsts, seconds = frames[:-1], frames[1:]
-        paired = ts[-len(seconds) :] if seconds else []
-        flows = self._flows.submit(
-            lambda: self._pairs(paired, [r.result() for r in firsts], [r.result() for r in seconds])
-        )
-        self._last = reads[-1]
-        return reads, detections, flows
-
-    def close(self) -> None:
-        for pool in (self._reader, self._segmenter, self._flows):
-            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _track_stats(tracked: TrackedSequence, class_map: dict[int, int]) -> dict:
@@ -267,7 +145,7 @@ class _Annotation:
     def _segment(self, ts: list[int], rgbs: list[np.ndarray]) -> list[Detections]:
         return self.timed("segment", segmenter(self.cfg).batch, self.seq, ts, rgbs)
 
-    def _pairs(self, ts: list[int], firsts: list[np.ndarray], seconds: list[np.ndarray]) -> list[_PairFlows]:
+    def _pairs(self, ts: list[int], firsts: list[np.ndarray], seconds: list[np.ndarray]) -> list[PairFlows]:
         """The flows of the pairs (t - 1, t) for each t of ``ts``: read back from the cache, the rest
         computed in one batch."""
         cached = [self.timed("flow", self.cache.read, *self._flow_paths(t - 1)) for t in ts]
@@ -277,7 +155,7 @@ class _Annotation:
             pairs = flow_method(self.cfg).pairs
             computed = dict(zip(todo, self.timed("flow", pairs, [firsts[i] for i in todo], [seconds[i] for i in todo])))
         return [
-            _PairFlows(*computed[i], computed=True) if i in computed else _PairFlows(*flows, computed=False)
+            PairFlows(*computed[i], computed=True) if i in computed else PairFlows(*flows, computed=False)
             for i, flows in enumerate(cached)
         ]
 
@@ -297,7 +175,7 @@ class _Annotation:
             log.warning("%s has no cam.txt: intrinsics guessed (focal length = image width)", self.name)
         # DIS and imported detections take a frame at a time: a batch would only keep the tracker waiting.
         batch = cfg.batch_size if cfg.runs_models else 1
-        ahead = _Lookahead(len(stems), batch, self._read, self._segment, self._pairs)
+        ahead = Lookahead(len(stems), batch, self._read, self._segment, self._pairs)
         try:
             writes.submit(write_cam, image_dir / "cam.txt", K)
             for t, (rgb, dets, flows) in enumerate(ahead):
