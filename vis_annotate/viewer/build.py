@@ -36,16 +36,9 @@ import cv2
 import numpy as np
 
 from vis_annotate import __version__
+from vis_annotate.dataset import SequenceFiles, dataset_sequences, map_sequences, progress_bar, read_manifest
 from vis_annotate.flow.occlusion import non_occluded
-from vis_annotate.render import (
-    OCCLUDED_COLOR,
-    SequenceFiles,
-    dataset_sequences,
-    flow_to_color,
-    map_sequences,
-    progress_bar,
-    read_manifest,
-)
+from vis_annotate.render import OCCLUDED_COLOR, flow_to_color, sequence_flow_scale
 from vis_annotate.viewer.data import mask_polygons, read_tracks_file, review_entries, track_summaries
 from vis_annotate.writers.atomic import write_bytes
 from vis_annotate.writers.instadm import write_image
@@ -155,7 +148,7 @@ def _write_sequence(
             return cached["entry"]
     key_path.unlink(missing_ok=True)
     tracks_file = read_tracks_file(tracks_path, n)
-    flow_scale = files.flow_scale() if n > 1 else 1.0
+    flow_scale = sequence_flow_scale(files.forward_flows()) if n > 1 else 1.0
 
     seen: dict[int, set[int]] = {}
     classes: dict[int, int] = {}
