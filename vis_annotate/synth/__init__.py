@@ -1,15 +1,20 @@
 """Synthetic videos with known ground truth, and noisy detections of them: 2D moving rectangles
 and 3D driving scenes.
 
-Modules of the 2D videos: :mod:`~vis_annotate.synth.rectangles.presets` (settings, presets),
-:mod:`~vis_annotate.synth.rectangles.scene` (background, camera, objects, rendering),
-:mod:`~vis_annotate.synth.sequence` (one sequence in memory). Of the 3D driving scenes:
-:mod:`~vis_annotate.synth.driving.presets` (settings, presets), :mod:`~vis_annotate.synth.driving.road`
-(centreline, cross-section, paths), :mod:`~vis_annotate.synth.driving.street` (layout and traffic),
-:mod:`~vis_annotate.synth.driving.world` (ray caster), :mod:`~vis_annotate.synth.driving.textures` (procedural,
-filtered textures), :mod:`~vis_annotate.synth.driving.sequence` (one sequence in memory: frames, depth, poses,
-object motion). Shared: :mod:`~vis_annotate.synth.detector` (detection noise),
-:mod:`~vis_annotate.synth.files` (datasets on disk, both kinds).
+The layout says which scene a module draws:
+
+- ``rectangles/``, the 2D videos: :mod:`~.rectangles.presets` (settings, presets),
+  :mod:`~.rectangles.scene` (background, camera, objects, rendering), :mod:`~.rectangles.sequence`
+  (one sequence in memory).
+- ``driving/``, the 3D street: :mod:`~.driving.presets` (settings, presets), :mod:`~.driving.road`
+  (centreline, cross-section, paths), :mod:`~.driving.street` (layout and traffic),
+  :mod:`~.driving.world` (ray caster), :mod:`~.driving.textures` (filtered lookup, painting
+  helpers) with the tiles of :mod:`~.driving.street_textures` (road, lots, facades, poles, sky)
+  and :mod:`~.driving.traffic_textures` (cars, pedestrians), :mod:`~.driving.sequence` (one
+  sequence in memory: frames, depth, poses, object motion).
+- here, what both use: :mod:`~.settings` (class ids, range checks, the detection noise),
+  :mod:`~.detector` (the noisy detector), :mod:`~.sequence` (what a rendered sequence holds, one
+  frame's ground truth and detections), :mod:`~.files` (datasets on disk, both kinds).
 
 The 3D driving scenes (:func:`render_drive`, presets ``driving``, ``driving-clean``,
 ``driving-dense``, ``driving-static``) are ray cast from planes and boxes: a textured street with
@@ -62,20 +67,10 @@ The presets and their noise: :mod:`vis_annotate.synth.rectangles.presets`.
 from vis_annotate.synth.driving.presets import DRIVING, DRIVING_PRESETS, DrivingConfig
 from vis_annotate.synth.driving.sequence import DriveSequence, ObjectTruth, object_motions, render_drive
 from vis_annotate.synth.files import SynthInfo, generate
-from vis_annotate.synth.rectangles.presets import (
-    CAR,
-    CLEAN,
-    CROWDED,
-    FAST,
-    NOISY,
-    PERSON,
-    PRESETS,
-    STATIC_COCO_NAMES,
-    TRUCK,
-    DetectionNoise,
-    SynthConfig,
-)
-from vis_annotate.synth.sequence import RenderedSequence, SynthSequence, render_sequence, sequence_name
+from vis_annotate.synth.rectangles.presets import CLEAN, CROWDED, FAST, NOISY, PRESETS, SynthConfig
+from vis_annotate.synth.rectangles.sequence import SynthSequence, render_sequence
+from vis_annotate.synth.sequence import RenderedSequence, sequence_name
+from vis_annotate.synth.settings import CAR, PERSON, STATIC_COCO_NAMES, TRUCK, DetectionNoise
 
 __all__ = [
     "DetectionNoise",

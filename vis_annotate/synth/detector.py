@@ -10,7 +10,7 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
-from vis_annotate.synth.rectangles.presets import CAR, FALSE_MOVING_IDS, STATIC_COCO_NAMES, TRUCK, DetectionNoise
+from vis_annotate.synth.settings import CAR, FALSE_MOVING_IDS, STATIC_COCO_NAMES, TRUCK, DetectionNoise
 
 __all__ = ["Blob", "BlobPlacement", "Detector"]
 

@@ -40,8 +40,10 @@ from vis_annotate.instances import Detections
 from vis_annotate.synth.driving.presets import DRIVING_PRESETS, DrivingConfig
 from vis_annotate.synth.driving.sequence import DriveSequence, object_motions, render_drive
 from vis_annotate.synth.driving.world import kitti_intrinsics
-from vis_annotate.synth.rectangles.presets import PRESETS, STATIC_COCO_NAMES, DetectionNoise, SynthConfig, as_noise
-from vis_annotate.synth.sequence import check_size, render_sequence
+from vis_annotate.synth.rectangles.presets import PRESETS, SynthConfig
+from vis_annotate.synth.rectangles.sequence import render_sequence
+from vis_annotate.synth.sequence import check_size
+from vis_annotate.synth.settings import STATIC_COCO_NAMES, DetectionNoise, as_noise
 from vis_annotate.writers.atomic import write_json
 from vis_annotate.writers.mots import write_mots
 

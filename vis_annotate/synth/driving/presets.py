@@ -26,7 +26,15 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-from vis_annotate.synth.rectangles.presets import CLEAN, NOISY, DetectionNoise, Range, as_noise, check_ranges, store_tuples
+from vis_annotate.synth.settings import (
+    CLEAN_DETECTIONS,
+    NOISY_DETECTIONS,
+    DetectionNoise,
+    Range,
+    as_noise,
+    check_ranges,
+    store_tuples,
+)
 
 __all__ = ["DRIVING", "DRIVING_PRESETS", "DrivingConfig", "as_driving_config"]
 
@@ -131,10 +139,10 @@ class DrivingConfig:
                 raise ValueError(f"{name} must be a range of values > 0, got {getattr(self, name)}")
 
 
-DRIVING = DrivingConfig(noise=NOISY.noise)
+DRIVING = DrivingConfig(noise=NOISY_DETECTIONS)
 DRIVING_PRESETS: dict[str, DrivingConfig] = {
     "driving": DRIVING,
-    "driving-clean": dataclasses.replace(DRIVING, pixel_noise=0.0, noise=CLEAN.noise),
+    "driving-clean": dataclasses.replace(DRIVING, pixel_noise=0.0, noise=CLEAN_DETECTIONS),
     "driving-dense": dataclasses.replace(
         DRIVING,
         ahead=(2, 4),

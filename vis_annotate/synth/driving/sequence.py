@@ -22,21 +22,27 @@ import numpy as np
 from vis_annotate.synth.detector import Detector
 from vis_annotate.synth.driving.presets import DRIVING, DrivingConfig, as_driving_config
 from vis_annotate.synth.driving.street import FACADE_STYLES, StreetLayout, make_street
-from vis_annotate.synth.driving.textures import (
+from vis_annotate.synth.driving.street_textures import (
     SKY_ELEVATION,
-    Texture,
-    TextureAtlas,
-    car_textures,
     facade_texture,
     lot_texture,
-    person_textures,
     pole_texture,
     road_texture,
     sky_texture,
 )
-from vis_annotate.synth.driving.world import Box, Plane, cast_rays, invert_pose, kitti_intrinsics, pixel_rays, project_boxes
-from vis_annotate.synth.rectangles.presets import CAR, REFERENCE_HEIGHT
+from vis_annotate.synth.driving.textures import Texture, TextureAtlas
+from vis_annotate.synth.driving.traffic_textures import car_textures, person_textures
+from vis_annotate.synth.driving.world import (
+    Box,
+    Plane,
+    cast_rays,
+    invert_pose,
+    kitti_intrinsics,
+    pixel_rays,
+    project_boxes,
+)
 from vis_annotate.synth.sequence import RenderedSequence, annotate_frame, as_detections, check_size, sequence_name
+from vis_annotate.synth.settings import CAR, REFERENCE_HEIGHT
 
 __all__ = ["DriveSequence", "ObjectTruth", "object_motions", "render_drive"]
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from vis_annotate.synth.driving.presets import DrivingConfig
 from vis_annotate.synth.driving.road import CrossSection, Path, Road, pose_matrix
-from vis_annotate.synth.rectangles.presets import CAR, PERSON
+from vis_annotate.synth.settings import CAR, PERSON
 
 __all__ = ["Building", "Mover", "StreetLayout", "make_street"]
 

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from vis_annotate.synth.rectangles.presets import CAR, MAX_OBJECTS, PERSON, SynthConfig
+from vis_annotate.synth.rectangles.presets import SynthConfig
+from vis_annotate.synth.settings import CAR, MAX_OBJECTS, PERSON
 
 __all__ = [
     "Scene",
