@@ -37,13 +37,13 @@ import numpy as np
 import torch
 
 from insta_dm.geometry import crop_intrinsics, scale_intrinsics
+from vis_annotate.writers.mots import OBJECT_ID_BASE as _TRACK_MODULUS  # object id = class_id * 1000 + track_id
 
 __all__ = ["MAX_SCALE", "SPLITS", "SnippetTransform", "VISDataset", "read_intrinsics"]
 
 SPLITS = ("train", "val")
 MAX_SCALE = 1.15
 """Largest random scale of the augmentation (the peers' value)."""
-_TRACK_MODULUS = 1000  # object id = class_id * 1000 + track_id
 
 
 def read_intrinsics(path: str | Path) -> np.ndarray:

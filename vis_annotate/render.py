@@ -30,6 +30,7 @@ from vis_annotate.classes import MOTS_CLASS_NAMES
 from vis_annotate.dataset import SequenceFiles, dataset_sequences, map_sequences, progress_bar, read_manifest
 from vis_annotate.flow.occlusion import non_occluded
 from vis_annotate.writers.instadm import write_image
+from vis_annotate.writers.mots import split_object_id
 
 __all__ = [
     "OCCLUDED_COLOR",
@@ -163,17 +164,17 @@ def draw_instances(
     instances = [int(v) for v in np.unique(ids) if v != 0]
     masks = {v: ids == v for v in instances}
     for value, mask in masks.items():
-        out[mask] = (1.0 - alpha) * out[mask] + alpha * np.array(track_color(value % 1000), np.float32)
+        out[mask] = (1.0 - alpha) * out[mask] + alpha * np.array(track_color(split_object_id(value)[1]), np.float32)
     out = np.round(out).astype(np.uint8)
     if outline:
         for value, mask in masks.items():
             contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
-            cv2.drawContours(out, contours, -1, track_color(value % 1000), 1)
+            cv2.drawContours(out, contours, -1, track_color(split_object_id(value)[1]), 1)
     if labels:
         for value, mask in masks.items():
             ys, xs = np.nonzero(mask)
-            text = f"{value % 1000} {class_name(value // 1000)}"
-            _draw_label(out, text, int(xs.min()), int(ys.min()), track_color(value % 1000))
+            class_id, track_id = split_object_id(value)
+            _draw_label(out, f"{track_id} {class_name(class_id)}", int(xs.min()), int(ys.min()), track_color(track_id))
     return out
 
 

@@ -42,6 +42,7 @@ from vis_annotate.render import OCCLUDED_COLOR, flow_to_color, sequence_flow_sca
 from vis_annotate.viewer.data import mask_polygons, read_tracks_file, review_entries, track_summaries
 from vis_annotate.writers.atomic import write_bytes
 from vis_annotate.writers.instadm import write_image
+from vis_annotate.writers.mots import split_object_id
 
 __all__ = ["VIEWER_DIR", "write_viewer"]
 
@@ -163,9 +164,9 @@ def _write_sequence(
             raise ValueError(f"{files.path('image', t, '.jpg')}: size {rgb.shape[:2]} differs from the first frame's")
         instances = []
         for value in np.unique(ids[ids > 0]):
-            tid = int(value) % 1000
+            class_id, tid = split_object_id(int(value))
             seen.setdefault(tid, set()).add(t)
-            classes.setdefault(tid, int(value) // 1000)
+            classes.setdefault(tid, class_id)
             # Outlines within half a pixel of the frame as shown.
             instances.append([tid, mask_polygons(ids == value, tolerance=0.5 / scale)])
         frames.append(instances)

@@ -3,12 +3,16 @@
 ``<frame> <obj_id> <class_id> <height> <width> <rle>`` with ``frame`` the 0-based index in the
 sorted frame list, ``obj_id = class_id * 1000 + track_id`` and ``rle`` the COCO compressed RLE
 counts of the object's mask. Masks of one frame must not overlap (TrackEval rejects them).
+
+The object id is also the pixel value of the id maps (``instances/<seq>/<frame>.png``): it is
+made by :func:`object_id` and read by :func:`split_object_id`, here only.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 from pycocotools import mask as mask_utils
@@ -18,7 +22,12 @@ from vis_annotate.classes import DEFAULT_CLASS_MAP, mots_class_id
 from vis_annotate.instances import TrackedInstances
 from vis_annotate.writers.atomic import atomic_path
 
-__all__ = ["MotsObject", "object_id", "mots_lines", "write_mots", "read_mots"]
+IdArray = TypeVar("IdArray", int, np.ndarray)
+
+__all__ = ["OBJECT_ID_BASE", "MotsObject", "object_id", "split_object_id", "mots_lines", "write_mots", "read_mots"]
+
+#: KITTI-MOTS object ids are ``class_id * OBJECT_ID_BASE + track_id``, track ids 1..999.
+OBJECT_ID_BASE = 1000
 
 
 def object_id(class_id: int, track_id: int) -> int:
@@ -27,12 +36,20 @@ def object_id(class_id: int, track_id: int) -> int:
     Raises:
         ValueError: a track id outside 1..999, which the encoding cannot hold.
     """
-    if not 1 <= track_id <= 999:
+    if not 1 <= track_id < OBJECT_ID_BASE:
         raise ValueError(
             f"track id {track_id} does not fit the KITTI-MOTS encoding, which holds tracks 1..999 a sequence "
             "(split the video, or drop short tracks with a higher --min-hits)"
         )
-    return class_id * 1000 + track_id
+    return class_id * OBJECT_ID_BASE + track_id
+
+
+def split_object_id(ids: IdArray) -> tuple[IdArray, IdArray]:
+    """The class ids and track ids of KITTI-MOTS object ids (one id, or an array of any shape).
+
+    Background (0) gives class 0 and track 0.
+    """
+    return ids // OBJECT_ID_BASE, ids % OBJECT_ID_BASE
 
 
 def mots_lines(
@@ -85,7 +102,7 @@ class MotsObject:
 
     @property
     def track_id(self) -> int:
-        return self.object_id % 1000
+        return split_object_id(self.object_id)[1]
 
     def mask(self) -> np.ndarray:
         """``[H, W]`` bool mask."""
