@@ -465,3 +465,12 @@ def test_viewer_from_disk_in_chromium(browser, dataset, viewer, tmp_path, record
 def test_viewer_over_http_in_chromium(browser, dataset, http_server):
     root, reviews = dataset
     check_in_browser(browser, http_server, root, reviews)
+
+
+def test_the_header_shows_the_run_settings_the_tracker_ones_included(dataset, viewer):
+    root, _ = dataset
+    config = json.loads((root / "manifest.json").read_text())["config"]
+    shown = read_js(viewer / "data" / "index.js", "dataset")["config"]
+    for key in ("tau", "max_lost", "min_hits"):
+        assert shown[key] == config["tracker"][key]
+    assert shown["flow"] == config["flow"] and shown["segmenter"] == config["segmenter"]

@@ -52,7 +52,9 @@ VIEWER_DIR = "viewer"
 # Bumped when the files written per sequence change, so that older folders are rebuilt.
 _FORMAT = 1
 _STATIC = ("index.html", "assets/viewer.js", "assets/viewer.css")
-_CONFIG_SHOWN = ("dataset", "segmenter", "min_score", "flow", "occlusion", "tau", "max_lost", "min_hits")
+# The run's settings in the header: from the manifest's config, and from its "tracker" table.
+_CONFIG_SHOWN = ("dataset", "segmenter", "min_score", "flow", "occlusion")
+_TRACKER_SHOWN = ("tau", "max_lost", "min_hits")
 
 
 def _dir_name(name: str) -> str:
@@ -215,6 +217,13 @@ def _wheel_png(size: int = 64) -> bytes:
     return buf.tobytes()
 
 
+def _shown_config(config: dict) -> dict:
+    """The settings the viewer's header shows, the tracker's among them (they sit under ``tracker``)."""
+    tracker = config.get("tracker") or {}
+    shown = {k: config[k] for k in _CONFIG_SHOWN if k in config}
+    return shown | {k: tracker[k] for k in _TRACKER_SHOWN if k in tracker}
+
+
 def _copy_static(viewer: Path) -> None:
     static = resources.files("vis_annotate.viewer").joinpath("static")
     for rel in _STATIC:
@@ -272,7 +281,7 @@ def write_viewer(
         "path": str(root.resolve()),
         "written": (manifest or {}).get("written"),
         "viewer_version": __version__,
-        "config": {k: config[k] for k in _CONFIG_SHOWN if k in config},
+        "config": _shown_config(config),
         "totals": {
             "sequences": len(entries),
             "frames": sum(e["frames"] for e in entries),
