@@ -5,6 +5,7 @@ Heavy imports (torch, the runner's stages) happen inside the commands, so ``--he
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import sys
@@ -14,6 +15,8 @@ from pathlib import Path
 
 import click
 
+from vis_annotate.flow.config import flow_fields
+from vis_annotate.models.config import segment_fields
 from vis_annotate.track.config import tracker_fields
 
 EXAMPLES = """
@@ -66,6 +69,26 @@ def _tracker_options(f):
     return f
 
 
+def _stage_options(fields: list[dataclasses.Field]) -> list:
+    """An option for each setting of a stage's configuration (``SegmentConfig``, ``FlowConfig``)
+    that the command line offers; flag, type, choices and help text come from the field, the
+    bracket gives its default (a preset may change it)."""
+    options = []
+    for field in fields:
+        meta = field.metadata
+        if not meta["cli"]:
+            continue
+        if meta["choices"]:
+            kind = click.Choice(list(meta["choices"]))
+        elif meta["path"]:
+            kind = click.Path(dir_okay=False)
+        else:
+            kind = type(field.default)
+        shown = "[preset] " if meta["each_preset"] else "" if field.default is None else f"[preset: {field.default}] "
+        options.append(click.option("--" + field.name.replace("_", "-"), type=kind, help=shown + meta["help"]))
+    return options
+
+
 def _run_options(f):
     """The options of ``run``: the dataset preset, where things are, and each stage's settings."""
     options = [
@@ -76,15 +99,7 @@ def _run_options(f):
             "--input", "input_", required=True, type=click.Path(), help="input folder (video: also a video file)"
         ),
         click.option("--output", required=True, type=click.Path(file_okay=False), help="output dataset folder"),
-        click.option(
-            "--detections", type=click.Path(dir_okay=False), help="COCO JSON of detections (segmenter coco-json)"
-        ),
-        click.option("--segmenter", type=click.Choice(["coco-json", "maskrcnn"]), help="[preset] instance segmenter"),
-        click.option(
-            "--segmenter-model", type=click.Choice(["v1", "v2"]), help="[preset: v2] Mask R-CNN ResNet-50 FPN"
-        ),
-        click.option("--segmenter-weights", type=click.Path(dir_okay=False), help="Mask R-CNN state_dict file"),
-        click.option("--min-score", type=float, help="[preset: 0.5] drop detections scored below"),
+        *_stage_options(segment_fields()),
         click.option("--height", type=int, help="resize frames to this height (with --width); intrinsics follow"),
         click.option("--width", type=int, help="resize frames to this width (with --height)"),
         click.option(
@@ -104,15 +119,7 @@ def _run_options(f):
         click.option("--cx", type=float, help="folder/video: principal point x, pixels [default: the centre]"),
         click.option("--cy", type=float, help="folder/video: principal point y, pixels [default: the centre]"),
         click.option("--fov", type=float, help="folder/video: horizontal field of view, degrees (instead of --fx)"),
-        click.option("--flow", type=click.Choice(["dis", "raft"]), help="[preset] optical flow"),
-        click.option(
-            "--dis-preset",
-            type=click.Choice(["ultrafast", "fast", "medium"]),
-            help="[preset: medium] DIS speed/quality",
-        ),
-        click.option("--raft-model", type=click.Choice(["raft_large", "raft_small"]), help="[preset: raft_large]"),
-        click.option("--raft-weights", type=click.Path(dir_okay=False), help="RAFT state_dict file"),
-        click.option("--raft-iters", type=int, help="[preset: 12] RAFT refinement iterations"),
+        *_stage_options(flow_fields()),
         click.option(
             "--device",
             help="[preset: auto] where Mask R-CNN and RAFT run: auto (CUDA when there is one), cpu, cuda, cuda:N",

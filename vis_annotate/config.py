@@ -3,7 +3,8 @@
 The resolved :class:`RunConfig` is frozen and recorded in ``OUT/.state/run.json`` before any work
 starts (``status`` and ``merge`` read it back from there) and in ``manifest.json``. The tracker's
 settings are one :class:`~vis_annotate.track_config.TrackerConfig` inside it, set by the preset's
-``[track]`` table.
+``[track]`` table; the segment and flow settings are declared once, in
+:class:`~vis_annotate.models.config.SegmentConfig` and :class:`~vis_annotate.flow.config.FlowConfig`.
 """
 
 from __future__ import annotations
@@ -18,18 +19,24 @@ from pathlib import Path
 from typing import Any
 
 from vis_annotate.classes import DEFAULT_CLASS_MAP
+from vis_annotate.flow.config import FlowConfig
 from vis_annotate.flow.occlusion import OCCLUSION_RULES
+from vis_annotate.models.config import SegmentConfig
 from vis_annotate.models.inference import PRECISIONS, check_device_name
 from vis_annotate.track.config import TrackerConfig
 
-__all__ = ["RunConfig", "describe_preset", "load_preset", "preset_names", "resolve_config"]
+__all__ = ["RunConfig", "code_versions", "describe_preset", "load_preset", "preset_names", "resolve_config"]
 
 
-@dataclass(frozen=True)
-class RunConfig:
+@dataclass(frozen=True, kw_only=True)
+class RunConfig(SegmentConfig, FlowConfig):
     """Everything that decides what ``vis-annotate run`` writes.
 
-    Fields group by stage; ``None`` for height/width keeps the frames' own size.
+    Fields group by stage; ``None`` for height/width keeps the frames' own size. The segment and
+    flow settings are the fields of :class:`~vis_annotate.models.config.SegmentConfig` and
+    :class:`~vis_annotate.flow.config.FlowConfig` (their defaults, help and checks are there), held
+    flat as ``run.json`` and the digests have them; the tracker's are one
+    :class:`~vis_annotate.track.config.TrackerConfig` under ``tracker``.
     """
 
     dataset: str
@@ -48,19 +55,7 @@ class RunConfig:
     cx: float | None = None
     cy: float | None = None
     fov: float | None = None
-    # segment
-    segmenter: str = "coco-json"
-    detections: str | None = None
-    min_score: float = 0.5
-    segmenter_model: str = "v2"
-    segmenter_weights: str | None = None
-    # flow
-    flow: str = "dis"
-    dis_preset: str = "medium"
-    raft_model: str = "raft_large"
-    raft_weights: str | None = None
-    raft_weights_name: str | None = None
-    raft_iters: int = 12
+    # segment and flow: the fields of SegmentConfig and FlowConfig
     # where the models (Mask R-CNN, RAFT) run, see vis_annotate.inference
     device: str = "auto"
     precision: str = "fp32"
@@ -75,6 +70,8 @@ class RunConfig:
     class_map: dict[int, int] = field(default_factory=lambda: dict(DEFAULT_CLASS_MAP))
 
     def __post_init__(self) -> None:
+        SegmentConfig.__post_init__(self)
+        FlowConfig.__post_init__(self)
         if self.occlusion not in OCCLUSION_RULES:
             raise ValueError(f"--occlusion must be one of {OCCLUSION_RULES}, got {self.occlusion!r}")
         if (self.height is None) != (self.width is None):
@@ -147,24 +144,27 @@ class RunConfig:
         not use. ``precision`` counts when a model runs: float16 gives other masks and flows.
         """
         how = {"input", "output", "detections", "dataset", "val_fraction", "exclude_eigen_test", "device", "batch_size"}
-        return _digest(self, set(self.to_dict()) - self._unused() - how)
+        return _digest(self, set(self.to_dict()) - self._unused() - how, code_versions())
 
     def flow_digest(self) -> str:
-        """A short hash of the fields that decide the flows."""
-        return _digest(self, {"height", "width", "flow", *self._FLOW_KEYS[self.flow]})
-
-    _FLOW_KEYS = {
-        "dis": ("dis_preset",),
-        "raft": ("raft_model", "raft_weights", "raft_weights_name", "raft_iters", "precision"),
-    }
+        """A short hash of the fields that decide the flows, and of the flow code's version."""
+        keys = {"height", "width", "flow", *FlowConfig.METHOD_FIELDS[self.flow]}
+        if self.flow == "raft":
+            keys.add("precision")  # float16 gives other flows
+        return _digest(self, keys, {k: v for k, v in code_versions().items() if k in ("source", "flow")})
 
     def _unused(self) -> set[str]:
-        unused = {k for method, keys in self._FLOW_KEYS.items() if method != self.flow for k in keys}
-        if self.segmenter == "coco-json":
-            unused |= {"segmenter_model", "segmenter_weights"}
-        else:
-            unused.add("detections")
-            unused.discard("precision")
+        """The settings of the segmenter and flow method this run does not use (and ``precision``
+        when no model runs)."""
+        unused = {
+            k
+            for stage, method in ((FlowConfig, self.flow), (SegmentConfig, self.segmenter))
+            for other, keys in stage.METHOD_FIELDS.items()
+            if other != method
+            for k in keys
+        }
+        if not self.runs_models:
+            unused.add("precision")
         return unused
 
 
@@ -184,17 +184,35 @@ def _check_ranges(cfg: RunConfig) -> None:
     otherwise fail the merge, after every sequence is annotated."""
     if not 0.0 <= cfg.val_fraction < 1.0:
         raise ValueError(f"--val-fraction must be in [0, 1), got {cfg.val_fraction}")
-    if not 0.0 <= cfg.min_score <= 1.0:
-        raise ValueError(f"--min-score must be in [0, 1], got {cfg.min_score}")
     if not 0 <= cfg.jpeg_quality <= 100:
         raise ValueError(f"jpeg_quality must be in 0..100, got {cfg.jpeg_quality}")
-    if cfg.raft_iters < 1:
-        raise ValueError(f"--raft-iters must be at least 1, got {cfg.raft_iters}")
 
 
-def _digest(cfg: RunConfig, keys: set[str]) -> str:
+def code_versions() -> dict[str, int]:
+    """The version of each stage's code (each stage module's ``CODE_VERSION``, bumped by hand when
+    the stage's output changes): part of the sequence digest, so that a resumed run annotates again
+    the sequences older code made."""
+    from vis_annotate import writers
+    from vis_annotate.flow import methods, occlusion
+    from vis_annotate.models import segment
+    from vis_annotate.sources import sequence
+    from vis_annotate.track import tracker
+
+    stages = {
+        "source": sequence,
+        "segment": segment,
+        "flow": methods,
+        "occlusion": occlusion,
+        "track": tracker,
+        "write": writers,
+    }
+    return {name: module.CODE_VERSION for name, module in stages.items()}
+
+
+def _digest(cfg: RunConfig, keys: set[str], code: dict[str, int]) -> str:
     d = cfg.to_dict()
-    return hashlib.sha1(json.dumps({k: d[k] for k in sorted(keys)}, default=str).encode()).hexdigest()[:12]
+    values = {k: d[k] for k in sorted(keys)} | {"code": code}
+    return hashlib.sha1(json.dumps(values, default=str).encode()).hexdigest()[:12]
 
 
 def preset_names() -> list[str]:

@@ -22,6 +22,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from vis_annotate.flow.config import RAFT_ITERS
 from vis_annotate.masks import BoxedMask
 from vis_annotate.models.inference import Runtime
 from vis_annotate.models.weights import file_record, load_weights, weights_path
@@ -35,6 +36,10 @@ __all__ = [
     "warp_backward",
     "warp_masks",
 ]
+
+#: The version of this stage's code, part of every sequence's digest: bump it by hand when a change
+#: makes the stage's output differ, so that sequences made before are annotated again on resume.
+CODE_VERSION = 1
 
 DIS_PRESETS: dict[str, int] = {
     "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
@@ -148,7 +153,7 @@ class RaftFlow:
         *,
         model: str = "raft_large",
         weights_name: str | None = None,
-        iters: int = 12,
+        iters: int = RAFT_ITERS,
         device: str = "auto",
         precision: str = "fp32",
     ) -> None:

@@ -23,6 +23,10 @@ from vis_annotate.flow.methods import warp_backward
 
 __all__ = ["OCCLUSION_RULES", "non_occluded"]
 
+#: The version of this stage's code, part of every sequence's digest: bump it by hand when a change
+#: makes the stage's output differ, so that sequences made before are annotated again on resume.
+CODE_VERSION = 1
+
 OCCLUSION_RULES = ("instadm", "unflow")
 
 

@@ -31,6 +31,10 @@ if TYPE_CHECKING:
 
 __all__ = ["Segmenter", "CocoJsonSegmenter", "MaskRCNNSegmenter", "SEGMENTERS", "build_segmenter"]
 
+#: The version of this stage's code, part of every sequence's digest: bump it by hand when a change
+#: makes the stage's output differ, so that sequences made before are annotated again on resume.
+CODE_VERSION = 1
+
 
 class Segmenter(Protocol):
     """Detections of frames of a sequence, one at a time or a batch at a time."""

@@ -18,7 +18,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from vis_annotate.config import RunConfig
+from vis_annotate.flow.config import flow_fields
 from vis_annotate.flow.methods import FlowMethod, build_flow
+from vis_annotate.models.config import segment_fields
 from vis_annotate.models.weights import file_record
 
 if TYPE_CHECKING:
@@ -33,8 +35,8 @@ _CACHE: dict[str, Any] = {}
 
 # The settings each stage is built from: runs that differ elsewhere (a new --tau) share its copy.
 _MODEL_FIELDS = ("device", "precision")
-_SEGMENT_FIELDS = ("segmenter", "detections", "min_score", "segmenter_model", "segmenter_weights", "class_map")
-_FLOW_FIELDS = ("flow", "dis_preset", "raft_model", "raft_weights", "raft_weights_name", "raft_iters")
+_SEGMENT_FIELDS = (*(f.name for f in segment_fields()), "class_map")
+_FLOW_FIELDS = tuple(f.name for f in flow_fields())
 
 
 def _per_process(kind: str, cfg: RunConfig, fields: tuple[str, ...], build: Callable[[RunConfig], Any]) -> Any:

@@ -36,6 +36,10 @@ from vis_annotate.writers.atomic import write_bytes
 
 __all__ = ["FRAME_SUFFIXES", "FrameOptions", "ImageSequence", "Sequence", "file_stamp", "frame_files", "is_frame_file"]
 
+#: The version of this stage's code, part of every sequence's digest: bump it by hand when a change
+#: makes the stage's output differ, so that sequences made before are annotated again on resume.
+CODE_VERSION = 1
+
 log = logging.getLogger(__name__)
 
 FRAME_SUFFIXES = (".png", ".jpg", ".jpeg")

@@ -53,6 +53,10 @@ from vis_annotate.track.state import Observation, Track, boundary_variants
 
 __all__ = ["MaskTracker", "track_sequence"]
 
+#: The version of this stage's code, part of every sequence's digest: bump it by hand when a change
+#: makes the stage's output differ, so that sequences made before are annotated again on resume.
+CODE_VERSION = 1
+
 
 @dataclass(frozen=True)
 class _FrameDetections:
