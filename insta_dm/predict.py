@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from insta_dm.checkpoint import load_checkpoint, resolve_checkpoint
+from insta_dm.config import TrainConfig, build_model
 from insta_dm.data import matched_masks, read_track_map
 from insta_dm.geometry import pose_vec_to_mat, scale_intrinsics
 from insta_dm.model import InstaDM
@@ -46,8 +47,6 @@ class Predictor:
     """
 
     def __init__(self, checkpoint: str | Path, *, device: str = "auto") -> None:
-        from insta_dm.train import TrainConfig, build_model
-
         self.checkpoint = resolve_checkpoint(checkpoint)
         state = load_checkpoint(self.checkpoint)
         cfg = dataclasses.replace(TrainConfig.from_dict(state["config"]), pretrained=None)
