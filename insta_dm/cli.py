@@ -52,57 +52,43 @@ def main(verbose: bool) -> None:
     )
 
 
+def _train_options(f):
+    """An option for each field of the training configuration; name, type, default and help text
+    come from :func:`insta_dm.config.train_options` (the dataclasses' fields)."""
+    from insta_dm.config import train_options
+
+    for option in reversed(train_options()):
+        names = [option.flag, option.name]
+        if option.kind is bool and option.default:
+            names[0] = f"{option.flag}/--no-{option.flag[2:]}"
+        if option.kind is bool:
+            kind = bool
+        elif option.folder:
+            kind = click.Path(file_okay=False)
+        elif option.choices:
+            kind = click.Choice(list(option.choices))
+        else:
+            kind = option.kind
+        if option.required:
+            settings = {"required": True}
+        elif option.kind is bool and not option.default:
+            settings = {"is_flag": True}
+        else:
+            settings = {"default": option.default, "show_default": option.default is not None}
+        f = click.option(*names, type=kind, help=option.help, **settings)(f)
+    return f
+
+
 @main.command(epilog=EXAMPLES)
-@click.option("--data", required=True, type=click.Path(file_okay=False), help="dataset written by vis-annotate")
-@click.option("--output", required=True, type=click.Path(file_okay=False), help="run folder (checkpoints, logs)")
-@click.option("--epochs", type=int, default=200, show_default=True, help="epochs to have trained in all")
-@click.option("--epoch-size", type=int, default=1000, show_default=True, help="batches per epoch")
-@click.option("--batch-size", type=int, default=4, show_default=True, help="snippets per batch (per process)")
-@click.option("--height", type=int, default=256, show_default=True, help="training height (multiple of 32)")
-@click.option("--width", type=int, default=832, show_default=True, help="training width (multiple of 32)")
-@click.option("--lr", type=float, default=1e-4, show_default=True, help="learning rate, halved every 50 epochs")
-@click.option("--lr-decay-every", type=int, default=50, show_default=True, help="epochs between halvings")
-@click.option("--max-instances", type=int, default=3, show_default=True, help="instances per frame pair")
-@click.option("--no-instances", is_flag=True, help="whole image as background (the ablation's baseline)")
-@click.option(
-    "--object-warp",
-    type=click.Choice(["forward", "inverse"]),
-    default="forward",
-    show_default=True,
-    help="how object regions are synthesised: the paper's forward projection, or inverse warping",
-)
-@click.option("--upscale", type=int, default=2, show_default=True, help="forward projection's depth upsampling")
-@click.option("--photometric-weight", type=float, default=2.0, show_default=True, help="lambda_p")
-@click.option("--geometric-weight", type=float, default=1.0, show_default=True, help="lambda_g")
-@click.option("--smoothness-weight", type=float, default=0.1, show_default=True, help="lambda_s")
-@click.option("--translation-weight", type=float, default=0.1, show_default=True, help="lambda_t")
-@click.option("--height-weight", type=float, default=0.02, show_default=True, help="lambda_h")
-@click.option("--arch", type=click.Choice(["resnet18", "dispresnet"]), default="resnet18", show_default=True)
-@click.option("--pretrained", help="ResNet-18 ImageNet weights: a state_dict file, or 'imagenet' (torchvision cache)")
-@click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda, cuda:N")
-@click.option("--amp/--no-amp", default=True, show_default=True, help="mixed precision on CUDA")
-@click.option("--workers", type=int, default=2, show_default=True, help="data-loading processes")
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--log-every", type=int, default=10, show_default=True, help="steps between metrics.jsonl rows")
-@click.option("--image-every", type=int, default=0, help="steps between sample images [default: each epoch's end]")
-@click.option("--checkpoint-every", type=int, default=0, help="steps between extra checkpoints [default: epochs]")
-@click.option("--val-batches", type=int, default=20, show_default=True, help="val.txt batches after each epoch")
-@click.option("--resume", is_flag=True, help="continue the run in --output from its last checkpoint")
-def train(no_instances, object_warp, upscale, photometric_weight, geometric_weight, smoothness_weight,
-          translation_weight, height_weight, **kw) -> None:  # fmt: skip
+@_train_options
+def train(**options) -> None:
     """Train DepthNet, Ego-PoseNet and Obj-PoseNet on a vis-annotate dataset (the paper's method)."""
-    from insta_dm.model import LossWeights, ObjectiveConfig
-    from insta_dm.train import NonFiniteLoss, TrainConfig
+    from insta_dm.config import config_from_options
+    from insta_dm.train import NonFiniteLoss
     from insta_dm.train import train as run_training
 
     with user_errors():
-        weights = LossWeights(
-            photometric_weight, geometric_weight, smoothness_weight, translation_weight, height_weight
-        )
-        objective = ObjectiveConfig(
-            weights=weights, instances=not no_instances, object_warp=object_warp, upscale=upscale
-        )
-        cfg = TrainConfig(objective=objective, **kw)
+        cfg = config_from_options(options)
         try:
             summary = run_training(cfg)
         except NonFiniteLoss as e:

@@ -3,17 +3,53 @@
 
 Apart from the training loop (:mod:`insta_dm.train`) so that whatever reads a checkpoint
 (``insta-dm predict``, ``evaluate --checkpoint``) rebuilds the model without importing the loop.
+
+Every setting has one home: its dataclass field, which gives its default, and for
+:class:`TrainConfig` also its help text and valid range. ``insta-dm train``'s options are made from
+these fields (:func:`train_options`), those of the objective (:class:`~insta_dm.model.ObjectiveConfig`,
+:class:`~insta_dm.model.LossWeights`) from their fields with the help text of
+:data:`OBJECTIVE_HELP` and :data:`WEIGHT_HELP`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from insta_dm.model import InstaDM, LossWeights, ObjectiveConfig
+from insta_dm.models import ARCHS
+from insta_dm.synthesis import OBJECT_WARPS
 
-__all__ = ["TrainConfig", "build_model"]
+__all__ = [
+    "TrainConfig",
+    "TrainOption",
+    "OBJECTIVE_HELP",
+    "WEIGHT_HELP",
+    "NOT_OFFERED",
+    "train_options",
+    "config_from_options",
+    "build_model",
+]
+
+
+def _setting(
+    default: Any = dataclasses.MISSING,
+    help: str = "",
+    *,
+    low: float | None = None,
+    above: float | None = None,
+    high: float | None = None,
+    choices: tuple[str, ...] | None = None,
+    folder: bool = False,
+) -> Any:
+    """A field of :class:`TrainConfig`: its default (none: a required option), help text and valid
+    range (``low <= value``, ``above < value``, ``value <= high``, one of ``choices``); ``folder``:
+    the option names a folder."""
+    metadata = {"help": help, "low": low, "above": above, "high": high, "choices": choices, "folder": folder}
+    return field(default=default, metadata=metadata)
 
 
 @dataclass(frozen=True)
@@ -28,7 +64,7 @@ class TrainConfig:
         batch_size: snippets per batch (per process under torchrun).
         height, width: training resolution (divisible by 32).
         lr: learning rate of the networks; ``p_h`` learns at ``lr * height_prior_lr_scale``.
-        lr_decay_every: epochs between halvings of the learning rate (``lr_decay`` the factor).
+        lr_decay_every: epochs between decays of the learning rate by ``lr_decay`` (the paper halves it).
         max_instances: instances per frame pair, largest first.
         workers: data-loading processes.
         seed: base seed of sampling, augmentation and initialisation.
@@ -46,44 +82,47 @@ class TrainConfig:
         resume: continue the run in ``output`` from its last checkpoint.
     """
 
-    data: str
-    output: str
-    epochs: int = 200
-    epoch_size: int = 1000
-    batch_size: int = 4
-    height: int = 256
-    width: int = 832
-    lr: float = 1e-4
-    lr_decay_every: int = 50
-    lr_decay: float = 0.5
-    height_prior_lr_scale: float = 0.1
-    max_instances: int = 3
-    workers: int = 2
-    seed: int = 0
-    device: str = "auto"
-    amp: bool = True
-    log_every: int = 10
-    image_every: int = 0
-    checkpoint_every: int = 0
-    keep_checkpoints: int = 3
-    val_batches: int = 20
-    arch: str = "resnet18"
-    pretrained: str | None = None
+    data: str = _setting(help="dataset written by vis-annotate", folder=True)
+    output: str = _setting(help="run folder (checkpoints, logs)", folder=True)
+    epochs: int = _setting(200, "epochs to have trained in all", low=1)
+    epoch_size: int = _setting(1000, "batches per epoch", low=1)
+    batch_size: int = _setting(4, "snippets per batch (per process)", low=1)
+    height: int = _setting(256, "training height (multiple of 32)", low=32)
+    width: int = _setting(832, "training width (multiple of 32)", low=32)
+    lr: float = _setting(1e-4, "learning rate of the networks", above=0.0)
+    lr_decay_every: int = _setting(50, "epochs between decays of the learning rate", low=1)
+    lr_decay: float = _setting(0.5, "factor of each decay", above=0.0, high=1.0)
+    height_prior_lr_scale: float = _setting(0.1, "the height prior's learning rate, times --lr", low=0.0)
+    max_instances: int = _setting(3, "instances per frame pair", low=0)
+    workers: int = _setting(2, "data-loading processes", low=0)
+    seed: int = _setting(0, "seed of sampling, augmentation and initialisation", low=0)
+    device: str = _setting("auto", "auto, cpu, cuda, cuda:N")
+    amp: bool = _setting(True, "mixed precision on CUDA")
+    log_every: int = _setting(10, "steps between metrics.jsonl rows", low=1)
+    image_every: int = _setting(0, "steps between sample images (0: at each epoch's end)", low=0)
+    checkpoint_every: int = _setting(0, "steps between extra checkpoints (0: at each epoch's end only)", low=0)
+    keep_checkpoints: int = _setting(3, "checkpoints kept (the newest)", low=1)
+    val_batches: int = _setting(20, "val.txt batches after each epoch", low=0)
+    arch: str = _setting("resnet18", "DepthNet architecture", choices=ARCHS)
+    pretrained: str | None = _setting(
+        None, "ResNet-18 ImageNet weights: a state_dict file, or 'imagenet' (torchvision cache)"
+    )
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
-    resume: bool = False
+    resume: bool = _setting(False, "continue the run in --output from its last checkpoint")
 
     def __post_init__(self) -> None:
-        positive = ("epochs", "epoch_size", "batch_size", "height", "width", "log_every", "keep_checkpoints")
-        for name in positive:
-            if getattr(self, name) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
-        for name in ("workers", "image_every", "checkpoint_every", "val_batches", "max_instances"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
+        for f in dataclasses.fields(self):
+            if f.name != "objective":
+                _check(_flag(f.name), getattr(self, f.name), f.metadata)
         if self.height % 32 or self.width % 32:
             raise ValueError(f"--height and --width must be multiples of 32, got {self.height}x{self.width}")
-        if not self.lr > 0:
-            raise ValueError(f"--lr must be > 0, got {self.lr}")
+        objective = self.objective
+        if not (isinstance(objective.upscale, int) and objective.upscale >= 1):
+            raise ValueError(f"--upscale must be an integer >= 1, got {objective.upscale!r}")
+        for name in WEIGHT_HELP:
+            value = getattr(objective.weights, name)
+            if not math.isfinite(value):
+                raise ValueError(f"--{name}-weight must be finite, got {value}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -103,3 +142,120 @@ def build_model(cfg: TrainConfig) -> InstaDM:
 
     depth_net = build_depth_net(arch=cfg.arch, pretrained=cfg.pretrained)
     return InstaDM(depth_net, build_pose_net(), build_pose_net(), cfg.objective)
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _check(flag: str, value: Any, metadata: Mapping[str, Any]) -> None:
+    """``value`` within the range of its field's ``metadata`` (:func:`_setting`), else ValueError naming ``flag``."""
+    low, above, high, choices = (metadata.get(k) for k in ("low", "above", "high", "choices"))
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ValueError(f"{flag} must be finite, got {value}")
+    if low is not None and not value >= low:
+        raise ValueError(f"{flag} must be >= {low}, got {value}")
+    if above is not None and not value > above:
+        raise ValueError(f"{flag} must be > {above}, got {value}")
+    if high is not None and not value <= high:
+        raise ValueError(f"{flag} must be <= {high}, got {value}")
+    if choices is not None and value not in choices:
+        raise ValueError(f"{flag} must be one of {', '.join(choices)}, got {value!r}")
+
+
+#: Help text of the objective's settings the command line offers (their defaults are
+#: :class:`~insta_dm.model.ObjectiveConfig`'s).
+OBJECTIVE_HELP = {
+    "instances": "instance masks (--no-instances: the whole image as background, the ablation's baseline)",
+    "object_warp": "how object regions are synthesised: the paper's forward projection, or inverse warping",
+    "upscale": "forward projection's depth upsampling",
+}
+#: Help text of the loss weights, offered as ``--<term>-weight`` (defaults: :class:`~insta_dm.model.LossWeights`).
+WEIGHT_HELP = {
+    "photometric": "lambda_p",
+    "geometric": "lambda_g",
+    "smoothness": "lambda_s",
+    "translation": "lambda_t",
+    "height": "lambda_h",
+}
+#: Fields of the objective the command line does not offer: their defaults hold.
+NOT_OFFERED = ("gamma", "height_prior")
+_CHOICES = {"object_warp": OBJECT_WARPS}
+
+
+@dataclass(frozen=True)
+class TrainOption:
+    """One option of ``insta-dm train`` and the field it sets.
+
+    Attributes:
+        name: the option's parameter name (``photometric_weight``); its flag is ``--photometric-weight``.
+        path: the field it sets, from :class:`TrainConfig` down (``("objective", "weights", "photometric")``).
+        default: the field's default; ``dataclasses.MISSING`` for a required option.
+        kind: ``int``, ``float``, ``str`` or ``bool`` (an on/off flag pair).
+        help: the help text.
+        choices: the values allowed, or None.
+        folder: the value names a folder.
+    """
+
+    name: str
+    path: tuple[str, ...]
+    default: Any
+    kind: type
+    help: str
+    choices: tuple[str, ...] | None = None
+    folder: bool = False
+
+    @property
+    def flag(self) -> str:
+        return _flag(self.name)
+
+    @property
+    def required(self) -> bool:
+        return self.default is dataclasses.MISSING
+
+
+def _kind(f: dataclasses.Field) -> type:
+    return str if f.default in (None, dataclasses.MISSING) else type(f.default)
+
+
+def train_options() -> list[TrainOption]:
+    """Every option of ``insta-dm train``, in :class:`TrainConfig`'s order (the objective's where
+    its field stands)."""
+    options = []
+    for f in dataclasses.fields(TrainConfig):
+        if f.name != "objective":
+            meta = f.metadata
+            options.append(
+                TrainOption(f.name, (f.name,), f.default, _kind(f), meta["help"], meta["choices"], meta["folder"])
+            )
+            continue
+        for g in dataclasses.fields(ObjectiveConfig):
+            if g.name == "weights":
+                for w in dataclasses.fields(LossWeights):
+                    path = ("objective", "weights", w.name)
+                    options.append(TrainOption(f"{w.name}_weight", path, w.default, float, WEIGHT_HELP.get(w.name, "")))
+            elif g.name not in NOT_OFFERED:
+                help = OBJECTIVE_HELP.get(g.name, "")
+                options.append(TrainOption(g.name, ("objective", g.name), g.default, _kind(g), help, _CHOICES.get(g.name)))
+    return options
+
+
+def config_from_options(values: Mapping[str, Any]) -> TrainConfig:
+    """The configuration of ``insta-dm train``'s option values (keyed by :attr:`TrainOption.name`;
+    an option left out keeps its field's default).
+
+    Raises:
+        ValueError: a value out of its range (names the option).
+    """
+    nested: dict[str, Any] = {}
+    for option in train_options():
+        if option.name in values:
+            *parents, leaf = option.path
+            node = nested
+            for parent in parents:
+                node = node.setdefault(parent, {})
+            node[leaf] = values[option.name]
+    unknown = set(values) - {option.name for option in train_options()}
+    if unknown:
+        raise ValueError(f"not options of insta-dm train: {', '.join(sorted(unknown))}")
+    return TrainConfig.from_dict(nested)
