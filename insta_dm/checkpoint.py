@@ -4,7 +4,9 @@ with ``weights_only=True``.
 ``RUN/checkpoints/step_00001000.pt`` holds the model (DepthNet, Ego-PoseNet, Obj-PoseNet, ``p_h``),
 the optimiser, the learning-rate schedule, the gradient scaler, the random number generators, the
 step (batches trained) and the run's configuration. Files are written atomically, so a run killed
-while saving leaves the previous checkpoint intact.
+while saving leaves the previous checkpoint intact (and a temporary file, which
+:func:`sweep_temporaries` removes when the run starts again); a full disk is one line naming the
+folder.
 """
 
 from __future__ import annotations
@@ -19,6 +21,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from vis_annotate.writers.atomic import output_errors
+
+from vis_annotate.errors import UserError
+
 __all__ = [
     "CHECKPOINT_FORMAT",
     "checkpoint_path",
@@ -28,11 +34,13 @@ __all__ = [
     "load_checkpoint",
     "rng_state",
     "set_rng_state",
+    "sweep_temporaries",
 ]
 
 #: Bumped when the checkpoint layout changes.
 CHECKPOINT_FORMAT = 1
 _NAME = re.compile(r"^step_(\d{8})\.pt$")
+_TEMPORARY = re.compile(r"^\.step_\d{8}\.pt\.(\d+)\.[0-9a-f]{8}\.tmp$")
 
 
 def checkpoint_path(run: str | Path, step: int) -> Path:
@@ -93,16 +101,40 @@ def set_rng_state(state: dict[str, Any]) -> None:
 
 
 def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
-    """Write ``payload`` (plus the format number) to ``path`` atomically."""
+    """Write ``payload`` (plus the format number) to ``path`` atomically.
+
+    Raises:
+        OutputError: the folder cannot be written (no space left, read-only, no permission): one
+            line naming it; the previous checkpoint is intact.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
     try:
-        torch.save({"format": CHECKPOINT_FORMAT, **payload}, tmp)
-        os.replace(tmp, path)
+        with output_errors(path.parent):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            torch.save({"format": CHECKPOINT_FORMAT, **payload}, tmp)
+            os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+def sweep_temporaries(run: str | Path) -> list[Path]:
+    """Remove the temporary files of checkpoint saves that were killed (``checkpoints/.step_*.tmp``
+    of any process but this one); returns what was removed.
+
+    Call it holding the run's lock: no other process then writes checkpoints there.
+    """
+    folder = Path(run) / "checkpoints"
+    if not folder.is_dir():
+        return []
+    removed = []
+    for p in folder.iterdir():
+        m = _TEMPORARY.match(p.name)
+        if m and int(m.group(1)) != os.getpid():
+            p.unlink(missing_ok=True)
+            removed.append(p)
+    return removed
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
@@ -118,8 +150,8 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # a truncated or foreign file: pickle, zip and unpickler errors alike
-        raise ValueError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from None
+        raise UserError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT or "model" not in payload:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise ValueError(f"{path}: not an insta-dm checkpoint of format {CHECKPOINT_FORMAT} (found {found!r})")
+        raise UserError(f"{path}: not an insta-dm checkpoint of format {CHECKPOINT_FORMAT} (found {found!r})")
     return payload

@@ -15,6 +15,7 @@ import click
 
 from insta_dm.metrics import MAX_DEPTH, MIN_DEPTH
 from insta_dm.odometry import SEGMENT_LENGTHS
+from vis_annotate.errors import UserError
 
 EXAMPLES = """
 \b
@@ -26,7 +27,7 @@ Examples:
 """
 
 
-class UserError(click.ClickException):
+class UsageError(click.ClickException):
     """An error in the input or the options: printed as one line, exit code 2."""
 
     exit_code = 2
@@ -34,11 +35,17 @@ class UserError(click.ClickException):
 
 @contextmanager
 def user_errors() -> Iterator[None]:
-    """Bad input, missing files or packages: one line and exit code 2, not a traceback."""
+    """A user's mistake (:class:`~vis_annotate.errors.UserError`), an OS error (names the path) or
+    a missing package: one line and exit code 2, not a traceback. Anything else is a bug and keeps
+    its traceback."""
+    from vis_annotate.errors import error_line, is_user_error
+
     try:
         yield
-    except (ValueError, FileNotFoundError, ImportError) as e:
-        raise UserError(str(e)) from None
+    except Exception as e:
+        if not is_user_error(e):
+            raise
+        raise UsageError(error_line(e)) from None
 
 
 @click.group(epilog=EXAMPLES, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -84,7 +91,7 @@ def _train_options(f):
 def train(**options) -> None:
     """Train DepthNet, Ego-PoseNet and Obj-PoseNet on a vis-annotate dataset (the paper's method)."""
     from insta_dm.config import config_from_options
-    from insta_dm.train import NonFiniteLoss
+    from insta_dm.train import NonFiniteLoss, TrainingInterrupted
     from insta_dm.train import train as run_training
 
     with user_errors():
@@ -94,6 +101,9 @@ def train(**options) -> None:
         except NonFiniteLoss as e:
             click.echo(f"Error: {e}", err=True)
             raise SystemExit(1) from None
+        except TrainingInterrupted as e:
+            click.echo(str(e), err=True)
+            raise SystemExit(e.exit_code) from None
     click.echo(
         f"trained to step {summary.step} (epoch {summary.epoch}); checkpoint: {summary.checkpoint}; "
         f"metrics: {summary.output / 'metrics.jsonl'}; depth samples: {summary.output / 'samples'}"
@@ -179,15 +189,15 @@ def evaluate_depth_command(
         from insta_dm.metrics import evaluate_depth
 
         if (gt_dir is None) == (kitti_raw is None):
-            raise ValueError("give either --gt DIR or --kitti-raw ROOT")
+            raise UserError("give either --gt DIR or --kitti-raw ROOT")
         if gt_dir is not None and (split_file or skip_missing):
-            raise ValueError("--split-file and --skip-missing go with --kitti-raw")
+            raise UserError("--split-file and --skip-missing go with --kitti-raw")
         if (pred is None) == (checkpoint is None):
-            raise ValueError("give either --pred (depth maps on disk) or --checkpoint (a model to run)")
+            raise UserError("give either --pred (depth maps on disk) or --checkpoint (a model to run)")
         if checkpoint is not None and kitti_raw is None and images is None:
-            raise ValueError("--checkpoint with --gt needs --images (the frames to predict)")
+            raise UserError("--checkpoint with --gt needs --images (the frames to predict)")
         if images is not None and checkpoint is None:
-            raise ValueError("--images goes with --checkpoint")
+            raise UserError("--images goes with --checkpoint")
         if masks is None and images is not None and (Path(images) / "instances").is_dir():
             masks = images  # a vis-annotate dataset brings its instances
         mask_folder = ev.MaskFolder(masks) if masks else None
@@ -255,9 +265,9 @@ def evaluate_pose_command(pred, gt, align, snippet_length, segment_lengths, as_j
         try:
             lengths = [float(x) for x in segment_lengths.split(",")]
         except ValueError:
-            raise ValueError(f"--segment-lengths: expected comma-separated metres, got {segment_lengths!r}") from None
+            raise UserError(f"--segment-lengths: expected comma-separated metres, got {segment_lengths!r}") from None
         if not lengths or min(lengths) <= 0:
-            raise ValueError(f"--segment-lengths: expected positive lengths, got {segment_lengths!r}")
+            raise UserError(f"--segment-lengths: expected positive lengths, got {segment_lengths!r}")
         protocol = {"align": align, "snippet_length": snippet_length, "segment_lengths": lengths}
         results = ev.evaluate_poses(
             ev.pose_pairs(pred, gt), align=align, snippet_length=snippet_length, lengths=lengths

@@ -22,6 +22,7 @@ from typing import Any
 from insta_dm.model import InstaDM, LossWeights, ObjectiveConfig
 from insta_dm.models import ARCHS
 from insta_dm.synthesis import OBJECT_WARPS
+from vis_annotate.errors import UserError
 
 __all__ = [
     "TrainConfig",
@@ -114,15 +115,17 @@ class TrainConfig:
         for f in dataclasses.fields(self):
             if f.name != "objective":
                 _check(_flag(f.name), getattr(self, f.name), f.metadata)
+        if self.arch == "dispresnet" and self.pretrained is not None:
+            raise UserError("--pretrained: DispResNet has no ImageNet weights (use --arch resnet18)")
         if self.height % 32 or self.width % 32:
-            raise ValueError(f"--height and --width must be multiples of 32, got {self.height}x{self.width}")
+            raise UserError(f"--height and --width must be multiples of 32, got {self.height}x{self.width}")
         objective = self.objective
         if not (isinstance(objective.upscale, int) and objective.upscale >= 1):
-            raise ValueError(f"--upscale must be an integer >= 1, got {objective.upscale!r}")
+            raise UserError(f"--upscale must be an integer >= 1, got {objective.upscale!r}")
         for name in WEIGHT_HELP:
             value = getattr(objective.weights, name)
             if not math.isfinite(value):
-                raise ValueError(f"--{name}-weight must be finite, got {value}")
+                raise UserError(f"--{name}-weight must be finite, got {value}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -152,15 +155,15 @@ def _check(flag: str, value: Any, metadata: Mapping[str, Any]) -> None:
     """``value`` within the range of its field's ``metadata`` (:func:`_setting`), else ValueError naming ``flag``."""
     low, above, high, choices = (metadata.get(k) for k in ("low", "above", "high", "choices"))
     if isinstance(value, float) and not math.isfinite(value):
-        raise ValueError(f"{flag} must be finite, got {value}")
+        raise UserError(f"{flag} must be finite, got {value}")
     if low is not None and not value >= low:
-        raise ValueError(f"{flag} must be >= {low}, got {value}")
+        raise UserError(f"{flag} must be >= {low}, got {value}")
     if above is not None and not value > above:
-        raise ValueError(f"{flag} must be > {above}, got {value}")
+        raise UserError(f"{flag} must be > {above}, got {value}")
     if high is not None and not value <= high:
-        raise ValueError(f"{flag} must be <= {high}, got {value}")
+        raise UserError(f"{flag} must be <= {high}, got {value}")
     if choices is not None and value not in choices:
-        raise ValueError(f"{flag} must be one of {', '.join(choices)}, got {value!r}")
+        raise UserError(f"{flag} must be one of {', '.join(choices)}, got {value!r}")
 
 
 #: Help text of the objective's settings the command line offers (their defaults are
@@ -249,6 +252,8 @@ def config_from_options(values: Mapping[str, Any]) -> TrainConfig:
     """
     nested: dict[str, Any] = {}
     for option in train_options():
+        if option.name in values and option.path[:2] == ("objective", "weights"):
+            _check(option.flag, values[option.name], {"low": 0.0})
         if option.name in values:
             *parents, leaf = option.path
             node = nested
@@ -258,4 +263,9 @@ def config_from_options(values: Mapping[str, Any]) -> TrainConfig:
     unknown = set(values) - {option.name for option in train_options()}
     if unknown:
         raise ValueError(f"not options of insta-dm train: {', '.join(sorted(unknown))}")
-    return TrainConfig.from_dict(nested)
+    try:
+        return TrainConfig.from_dict(nested)
+    except UserError:
+        raise
+    except ValueError as e:  # the objective's own checks (insta_dm.model) of a value given here
+        raise UserError(str(e)) from None

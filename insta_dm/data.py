@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from insta_dm.geometry import crop_intrinsics, scale_intrinsics
+from vis_annotate.errors import UserError
 
 __all__ = ["MAX_SCALE", "SPLITS", "SnippetTransform", "VISDataset", "read_intrinsics"]
 
@@ -58,12 +59,12 @@ def read_intrinsics(path: str | Path) -> np.ndarray:
     try:
         K = np.array(Path(path).read_text().split(), dtype=np.float64)
     except ValueError:
-        raise ValueError(f"{path}: expected 9 numbers (3x3 intrinsics), found text that is not a number") from None
+        raise UserError(f"{path}: expected 9 numbers (3x3 intrinsics), found text that is not a number") from None
     if K.size != 9 or not np.isfinite(K).all():
-        raise ValueError(f"{path}: expected 9 finite numbers (3x3 intrinsics), got {K.size} values")
+        raise UserError(f"{path}: expected 9 finite numbers (3x3 intrinsics), got {K.size} values")
     K = K.reshape(3, 3)
     if not np.array_equal(K[2], [0, 0, 1]) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError(f"{path}: not pinhole intrinsics (expected fx, fy > 0 and a last row 0 0 1), got {K.tolist()}")
+        raise UserError(f"{path}: not pinhole intrinsics (expected fx, fy > 0 and a last row 0 0 1), got {K.tolist()}")
     return K
 
 
@@ -186,7 +187,7 @@ def _scan(root: Path, split: str | None) -> list[_Sequence]:
         else:
             sequences.append(sequence)
     if problems:
-        raise ValueError(f"{root} is not a vis-annotate dataset: {'; '.join(problems)}")
+        raise UserError(f"{root} is not a vis-annotate dataset: {'; '.join(problems)}")
     return sequences
 
 
@@ -219,7 +220,7 @@ def _read_sequence(root: Path, name: str) -> tuple[_Sequence | None, list[str]]:
 def _read_image(path: Path) -> np.ndarray:
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if bgr is None:
-        raise ValueError(f"{path}: cannot read the frame (missing or not an image)")
+        raise UserError(f"{path}: cannot read the frame (missing or not an image)")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
@@ -227,14 +228,14 @@ def read_track_map(path: Path) -> np.ndarray:
     """An id map as ``[H, W]`` uint16 track ids (0 = background)."""
     ids = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if ids is None:
-        raise ValueError(f"{path}: cannot read the instance id map (missing or not an image)")
+        raise UserError(f"{path}: cannot read the instance id map (missing or not an image)")
     if ids.ndim != 2 or ids.dtype != np.uint16:
-        raise ValueError(f"{path}: expected a single-channel 16-bit PNG id map, got {ids.dtype} {list(ids.shape)}")
+        raise UserError(f"{path}: expected a single-channel 16-bit PNG id map, got {ids.dtype} {list(ids.shape)}")
     objects = np.unique(ids)
     tracks = objects % _TRACK_MODULUS
     objects, tracks = objects[tracks > 0], tracks[tracks > 0]
     if len(np.unique(tracks)) < len(tracks):
-        raise ValueError(f"{path}: one track id under two class ids (object ids {objects.tolist()})")
+        raise UserError(f"{path}: one track id under two class ids (object ids {objects.tolist()})")
     return ids % _TRACK_MODULUS
 
 
@@ -339,7 +340,7 @@ class VISDataset(torch.utils.data.Dataset):
             path = self.root / "instances" / seq.name / f"{stem}.png"
             tracks.append(read_track_map(path))
             if image.shape[:2] != images[0].shape[:2] or tracks[-1].shape != image.shape[:2]:
-                raise ValueError(
+                raise UserError(
                     f"{path}: frames and id maps of one snippet must share a size, got id map {list(tracks[-1].shape)}"
                     f", frame {list(image.shape[:2])}, target frame {list(images[0].shape[:2])}"
                 )

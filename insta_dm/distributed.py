@@ -9,6 +9,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from vis_annotate.errors import UserError
+
 __all__ = ["World", "setup_world", "distribute", "gather"]
 
 
@@ -48,7 +50,7 @@ def setup_world(device: str) -> World:
     if device == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
     if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError("--device cuda: no CUDA device is available (use --device cpu)")
+        raise UserError("--device cuda: no CUDA device is available (use --device cpu)")
     if size > 1:
         import torch.distributed as dist
 

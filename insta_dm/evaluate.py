@@ -37,6 +37,7 @@ import numpy as np
 from insta_dm.kitti import KittiGroundTruth
 from insta_dm.metrics import METRICS, REGIONS, DepthEvaluation, DepthSample, Interpolation, resize_to
 from insta_dm.odometry import TrajectoryEvaluation, evaluate_trajectory, read_poses
+from vis_annotate.errors import UserError
 
 if TYPE_CHECKING:
     from insta_dm.predict import Frames, Predictor
@@ -65,11 +66,11 @@ def _read_npy(path: Path, **kwargs: Any) -> np.ndarray:
         raise FileNotFoundError(f"{path}: not found")
     with path.open("rb") as f:
         if f.read(6) != b"\x93NUMPY":
-            raise ValueError(f"{path}: not a .npy file")
+            raise UserError(f"{path}: not a .npy file")
     try:
         return np.load(path, allow_pickle=False, **kwargs)
     except (ValueError, OSError, EOFError) as e:
-        raise ValueError(f"{path}: unreadable .npy file ({e})") from None
+        raise UserError(f"{path}: unreadable .npy file ({e})") from None
 
 
 def load_depth_map(path: Path) -> np.ndarray:
@@ -81,9 +82,9 @@ def load_depth_map(path: Path) -> np.ndarray:
     """
     depth = _read_npy(path)
     if not (np.issubdtype(depth.dtype, np.floating) or np.issubdtype(depth.dtype, np.integer)):
-        raise ValueError(f"{path}: expected depth values, got an array of {depth.dtype}")
+        raise UserError(f"{path}: expected depth values, got an array of {depth.dtype}")
     if np.squeeze(depth).ndim != 2:
-        raise ValueError(f"{path}: expected a [H, W] depth map, got shape {list(depth.shape)}")
+        raise UserError(f"{path}: expected a [H, W] depth map, got shape {list(depth.shape)}")
     return np.squeeze(depth)
 
 
@@ -101,11 +102,11 @@ def load_mask(path: Path) -> np.ndarray:
     if path.suffix == ".png":
         mask = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if mask is None or mask.ndim != 2:
-            raise ValueError(f"{path}: expected a single-channel id-map PNG")
+            raise UserError(f"{path}: expected a single-channel id-map PNG")
         return mask != 0
     mask = _read_npy(path)
     if mask.ndim not in (2, 3):
-        raise ValueError(f"{path}: expected a [H, W] or [C, H, W] mask, got shape {list(mask.shape)}")
+        raise UserError(f"{path}: expected a [H, W] or [C, H, W] mask, got shape {list(mask.shape)}")
     return np.any(mask != 0, axis=0) if mask.ndim == 3 else mask != 0
 
 
@@ -140,7 +141,7 @@ def _resized(path: Path, x: np.ndarray, shape: tuple[int, int], interpolation: I
     try:
         return resize_to(x, shape, interpolation)
     except ValueError as e:
-        raise ValueError(f"{path}: {e} (the ground truth's size)") from None
+        raise UserError(f"{path}: {e} (the ground truth's size)") from None
 
 
 def folder_samples(pred_dir: str | Path, gt_dir: str | Path, masks: MaskFolder | None = None) -> Iterator[DepthSample]:
@@ -164,7 +165,7 @@ def folder_samples(pred_dir: str | Path, gt_dir: str | Path, masks: MaskFolder |
             raise FileNotFoundError(f"{folder}: {name} folder not found")
     preds = _stems(pred_dir)
     if not preds:
-        raise ValueError(f"{pred_dir}: no .npy depth maps")
+        raise UserError(f"{pred_dir}: no .npy depth maps")
     missing = [stem for stem in preds if not (gt_dir / f"{stem}.npy").is_file()]
     if missing:
         raise FileNotFoundError(
@@ -195,7 +196,7 @@ def kitti_samples(
     if pred.is_file():
         stacked = _read_npy(pred, mmap_mode="r")
         if stacked.ndim != 3 or len(stacked) != len(ground_truth):
-            raise ValueError(
+            raise UserError(
                 f"{pred}: expected [N, H, W] predictions with N = {len(ground_truth)} (the split's frames), "
                 f"got shape {list(stacked.shape)}"
             )
@@ -326,10 +327,10 @@ def pose_pairs(pred: str | Path, gt: str | Path) -> list[tuple[str, Path, Path]]
     if pred.is_file() and gt.is_file():
         return [(gt.stem, pred, gt)]
     if not (pred.is_dir() and gt.is_dir()):
-        raise ValueError(f"--pred {pred} and --gt {gt}: give two pose files or two folders of <sequence>.txt")
+        raise UserError(f"--pred {pred} and --gt {gt}: give two pose files or two folders of <sequence>.txt")
     pairs = [(path.stem, path, gt / path.name) for path in sorted(pred.glob("*.txt"))]
     if not pairs:
-        raise ValueError(f"{pred}: no <sequence>.txt pose files")
+        raise UserError(f"{pred}: no <sequence>.txt pose files")
     for _, pred_path, gt_path in pairs:
         if not gt_path.is_file():
             raise FileNotFoundError(f"{gt_path}: missing, the ground truth of {pred_path}")
@@ -344,7 +345,7 @@ def evaluate_poses(pairs: list[tuple[str, Path, Path]], **options: Any) -> dict[
         try:
             results[sequence] = evaluate_trajectory(gt, pred, **options)
         except ValueError as e:
-            raise ValueError(f"{pred_path} against {gt_path}: {e}") from None
+            raise UserError(f"{pred_path} against {gt_path}: {e}") from None
     return results
 
 

@@ -31,6 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from vis_annotate.errors import UserError
 from vis_annotate.sources.kitti import calibration_entry, read_calibration
 
 __all__ = [
@@ -137,12 +138,12 @@ def read_split_file(path: str | Path | Traversable = EIGEN_TEST_FILES) -> list[K
             continue
         frame = _parse_split_line(line)
         if frame is None:
-            raise ValueError(
+            raise UserError(
                 f"{path} line {number}: expected 'DATE/DRIVE/image_0X/data/FRAME.png' or 'DATE/DRIVE FRAME l|r', "
                 f"got {line.strip()!r}"
             )
         if frame.stem in seen:
-            raise ValueError(f"{path} line {number}: {frame.stem} is already listed on line {seen[frame.stem]}")
+            raise UserError(f"{path} line {number}: {frame.stem} is already listed on line {seen[frame.stem]}")
         seen[frame.stem] = number
         frames.append(frame)
     return frames
@@ -199,7 +200,7 @@ def read_velodyne(path: str | Path) -> np.ndarray:
         raise FileNotFoundError(f"{path}: velodyne scan not found")
     data = np.fromfile(path, dtype=np.float32)
     if data.size % 4:
-        raise ValueError(f"{path}: {data.size} float32 values, not a whole number of (x, y, z, reflectance) records")
+        raise UserError(f"{path}: {data.size} float32 values, not a whole number of (x, y, z, reflectance) records")
     return data.reshape(-1, 4)
 
 

@@ -26,6 +26,8 @@ from typing import Literal, NamedTuple
 import cv2
 import numpy as np
 
+from vis_annotate.errors import UserError
+
 __all__ = [
     "MIN_DEPTH",
     "MAX_DEPTH",
@@ -171,13 +173,13 @@ def resize_to(x: np.ndarray, shape: tuple[int, int], interpolation: Interpolatio
             (a transposed map or another image, not a lower-resolution prediction).
     """
     if x.ndim != 2:
-        raise ValueError(f"expected a [H, W] array, got shape {list(x.shape)}")
+        raise UserError(f"expected a [H, W] array, got shape {list(x.shape)}")
     if x.shape == tuple(shape):
         return x
     height, width = shape
     aspect_change = (x.shape[1] / x.shape[0]) / (width / height)
     if not 1 / MAX_ASPECT_CHANGE < aspect_change < MAX_ASPECT_CHANGE:
-        raise ValueError(
+        raise UserError(
             f"a {list(x.shape)} map cannot be resized to {[height, width]}: the aspect ratios differ "
             f"by more than {MAX_ASPECT_CHANGE}x"
         )
@@ -191,14 +193,14 @@ def _check_sample(sample: tuple) -> DepthSample:
     sample = DepthSample(*sample)
     stem, pred, gt, mask = sample
     if gt.ndim != 2:
-        raise ValueError(f"{stem}: ground truth must be [H, W], got shape {list(gt.shape)}")
+        raise UserError(f"{stem}: ground truth must be [H, W], got shape {list(gt.shape)}")
     if pred.shape != gt.shape:
-        raise ValueError(
+        raise UserError(
             f"{stem}: prediction {list(pred.shape)} and ground truth {list(gt.shape)} differ in shape "
             "(resize the prediction to the ground truth's size first)"
         )
     if mask is not None and mask.shape != gt.shape:
-        raise ValueError(f"{stem}: mask {list(mask.shape)} and ground truth {list(gt.shape)} differ in shape")
+        raise UserError(f"{stem}: mask {list(mask.shape)} and ground truth {list(gt.shape)} differ in shape")
     return sample
 
 
@@ -231,9 +233,9 @@ def evaluate_depth(
             the valid pixels (naming the image), or no image has a valid ground-truth pixel.
     """
     if crop not in ("garg", "none"):
-        raise ValueError(f"crop: expected 'garg' or 'none', got {crop!r}")
+        raise UserError(f"crop: expected 'garg' or 'none', got {crop!r}")
     if not 0 < min_depth < max_depth:
-        raise ValueError(f"expected 0 < min_depth < max_depth, got {min_depth} and {max_depth}")
+        raise UserError(f"expected 0 < min_depth < max_depth, got {min_depth} and {max_depth}")
     per_image: list[dict[str, float]] = []
     per_region: dict[str, list[dict[str, float]]] = {region: [] for region in REGIONS}
     ratios, skipped, with_masks = [], [], False
@@ -258,7 +260,7 @@ def evaluate_depth(
                 if pixels.any():
                     per_region[region].append(depth_errors(gt_valid[pixels], pred_valid[pixels]))
     if not per_image:
-        raise ValueError(
+        raise UserError(
             f"no image has ground truth in ({min_depth:g}, {max_depth:g}) m"
             + (" inside the Garg crop" if crop == "garg" else "")
             + f": nothing to evaluate ({len(skipped)} image(s) skipped)"
@@ -278,12 +280,12 @@ def _scale_and_clip(
 ) -> tuple[float, np.ndarray]:
     """One image's scale ratio and its ``[N]`` valid predictions, scaled, then clipped."""
     if not np.isfinite(pred).all():
-        raise ValueError(f"{stem}: the prediction has NaN or infinite values where there is ground truth")
+        raise UserError(f"{stem}: the prediction has NaN or infinite values where there is ground truth")
     ratio = 1.0
     if median_scaling:
         pred_median = np.median(pred)
         if pred_median <= 0:
-            raise ValueError(f"{stem}: the prediction's median over the valid pixels is {pred_median:g}, not > 0")
+            raise UserError(f"{stem}: the prediction's median over the valid pixels is {pred_median:g}, not > 0")
         ratio = float(np.median(gt) / pred_median)
     return ratio, np.clip(pred * ratio, min_depth, max_depth)
 

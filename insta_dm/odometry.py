@@ -31,6 +31,8 @@ from typing import Literal
 
 import numpy as np
 
+from vis_annotate.errors import UserError
+
 __all__ = [
     "SEGMENT_LENGTHS",
     "SEGMENT_STEP",
@@ -74,10 +76,10 @@ def read_poses(path: str | Path) -> np.ndarray:
         except ValueError:
             values = []
         if len(values) != 12 or not np.isfinite(values).all():
-            raise ValueError(f"{path} line {number}: expected 12 numbers (3x4 pose, row-major), got {line.strip()!r}")
+            raise UserError(f"{path} line {number}: expected 12 numbers (3x4 pose, row-major), got {line.strip()!r}")
         poses[number - 1, :3] = np.reshape(values, (3, 4))
     if not len(poses):
-        raise ValueError(f"{path}: no pose in the file")
+        raise UserError(f"{path}: no pose in the file")
     return poses
 
 
@@ -90,9 +92,9 @@ def write_poses(path: str | Path, poses: np.ndarray) -> None:
 def _check_trajectories(gt: np.ndarray, pred: np.ndarray) -> None:
     for name, poses in (("gt", gt), ("pred", pred)):
         if poses.ndim != 3 or poses.shape[1:] != (4, 4):
-            raise ValueError(f"{name}: expected poses [N, 4, 4], got {list(poses.shape)}")
+            raise UserError(f"{name}: expected poses [N, 4, 4], got {list(poses.shape)}")
     if len(gt) != len(pred):
-        raise ValueError(f"the trajectories differ in length: {len(gt)} ground-truth and {len(pred)} predicted poses")
+        raise UserError(f"the trajectories differ in length: {len(gt)} ground-truth and {len(pred)} predicted poses")
 
 
 def _invert(T: np.ndarray) -> np.ndarray:
@@ -129,7 +131,7 @@ def snippet_ate(gt: np.ndarray, pred: np.ndarray, snippet_length: int = 5) -> np
     """
     _check_trajectories(gt, pred)
     if not 2 <= snippet_length <= len(gt):
-        raise ValueError(f"snippet_length must be in [2, {len(gt)}] (the number of poses), got {snippet_length}")
+        raise UserError(f"snippet_length must be in [2, {len(gt)}] (the number of poses), got {snippet_length}")
     first = np.arange(len(gt) - snippet_length + 1)[:, None]
     window = first + np.arange(snippet_length)
     gt_xyz = _relative(gt, first, window)[..., :3, 3]
@@ -248,7 +250,7 @@ def evaluate_trajectory(
         ValueError: the trajectories differ in length, are shorter than a snippet, or an option is unknown.
     """
     if align not in ("scale", "none"):
-        raise ValueError(f"align: expected 'scale' or 'none', got {align!r}")
+        raise UserError(f"align: expected 'scale' or 'none', got {align!r}")
     snippets = snippet_ate(gt, pred, snippet_length)
     gt, pred = _invert(gt[0]) @ gt, _invert(pred[0]) @ pred
     scale = float(_scale(gt[:, :3, 3], pred[:, :3, 3])) if align == "scale" else 1.0

@@ -33,6 +33,7 @@ from insta_dm.model import InstaDM
 from insta_dm.odometry import write_poses
 from insta_dm.synthesis import background_mask, forward_project
 from insta_dm.visualize import colorize_disparity
+from vis_annotate.errors import UserError
 
 __all__ = ["Predictor", "Frames", "read_input", "predict", "depth_samples", "write_ply"]
 
@@ -161,6 +162,13 @@ def read_input(path: str | Path, *, every: int = 1, fov: float | None = None) ->
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such input")
+    try:
+        return _read_input(build_source, path, every, fov)
+    except ValueError as e:  # vis-annotate's sources name the file and the cause
+        raise UserError(str(e)) from None
+
+
+def _read_input(build_source, path: Path, every: int, fov: float | None) -> list[Frames]:
     if (path / "image").is_dir():  # a vis-annotate dataset
         source = build_source("folder", path / "image")
         tracks = path / "instances"
@@ -168,7 +176,7 @@ def read_input(path: str | Path, *, every: int = 1, fov: float | None = None) ->
         for name in source.names():
             seq = source.sequence(name)
             maps = [tracks / name / f"{stem}.png" for stem in seq.stems] if (tracks / name).is_dir() else None
-            sequences.append(Frames(name, seq.stems, seq.read, seq.intrinsics()[0], maps))
+            sequences.append(Frames(name, seq.stems, _user_reads(seq.read), seq.intrinsics()[0], maps))
         return sequences
     if path.is_file():
         source, names = build_source("video", path, every=every, fov=fov), None
@@ -179,8 +187,22 @@ def read_input(path: str | Path, *, every: int = 1, fov: float | None = None) ->
     sequences = []
     for name in names or source.names():
         seq = source.sequence(name)
-        sequences.append(Frames(name, seq.stems, seq.read, seq.intrinsics()[0]))
+        sequences.append(Frames(name, seq.stems, _user_reads(seq.read), seq.intrinsics()[0]))
     return sequences
+
+
+def _user_reads(read):
+    """``read`` whose ValueError on a bad frame (vis-annotate's sources name the file) is a :class:`UserError`."""
+
+    def read_frame(t: int) -> np.ndarray:
+        try:
+            return read(t)
+        except UserError:
+            raise
+        except ValueError as e:
+            raise UserError(str(e)) from None
+
+    return read_frame
 
 
 def write_ply(path: Path, depth: np.ndarray, rgb: np.ndarray, K: np.ndarray) -> None:

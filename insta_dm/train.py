@@ -16,6 +16,9 @@ data-loading workers. What a run writes::
     RUN/checkpoints/step_*.pt       model, optimiser, schedule, scaler, RNG states, step
     RUN/samples/step_*.png          target | depth | synthesised target | valid mask, per logged image
     RUN/tensorboard/                scalars and images, when tensorboard is installed
+    RUN/lock.json                   while a run trains: its process (one run writes a folder at a time)
+
+SIGINT and SIGTERM stop a run after the step under way, with a checkpoint of that step.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import json
 import logging
 import math
 import platform
+import re
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -40,24 +44,31 @@ from insta_dm.checkpoint import (
     rng_state,
     save_checkpoint,
     set_rng_state,
+    sweep_temporaries,
 )
 from insta_dm.config import TrainConfig, build_model
 from insta_dm.distributed import World, distribute, gather, setup_world
 from insta_dm.epochs import EpochDraws, epoch_samples, make_loader
 from insta_dm.model import TERMS, InstaDM
 from insta_dm.run_log import RunLog
+from insta_dm.stop import StopSignals, TrainingInterrupted
+from vis_annotate.errors import UserError, is_user_error
+from vis_annotate.writers.atomic import output_errors
 
 # TrainConfig and build_model live in insta_dm.config; they are re-exported here for older imports.
-__all__ = ["TrainConfig", "NonFiniteLoss", "TrainSummary", "build_model", "train"]
+__all__ = ["TrainConfig", "NonFiniteLoss", "TrainSummary", "TrainingInterrupted", "build_model", "train"]
 
 log = logging.getLogger(__name__)
 
+#: The run folder's lock (vis_annotate.lock): one training process writes a run.
+LOCK = "lock.json"
 #: Fields that must not change when a run is resumed (they decide what the checkpoint means).
 _FIXED_ON_RESUME = ("height", "width", "batch_size", "epoch_size", "max_instances", "arch", "seed", "objective")
 
 
 class NonFiniteLoss(RuntimeError):
-    """A NaN or inf loss: the run stopped, the last good checkpoint is kept."""
+    """A NaN or inf loss, or weights an update made NaN or inf: the run stopped, the last good
+    checkpoint is kept."""
 
 
 @dataclass(frozen=True)
@@ -94,6 +105,18 @@ def _check_finite(step: int, loss: torch.Tensor, terms: dict[str, torch.Tensor],
     raise NonFiniteLoss(f"step {step}: non-finite loss ({', '.join(bad)}); training stopped, {kept}")
 
 
+def _check_weights(step: int, model: InstaDM, last: Path | None) -> None:
+    """NonFiniteLoss when step ``step``'s update left a weight NaN or inf (it is never saved)."""
+    params = [p.detach() for p in model.parameters()]
+    norms = torch.stack(torch._foreach_norm(params))
+    if bool(torch.isfinite(norms).all()):
+        return
+    names = [name for (name, _), ok in zip(model.named_parameters(), torch.isfinite(norms).tolist()) if not ok]
+    shown = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+    kept = f"the last good checkpoint is {last}" if last else "no checkpoint was written yet"
+    raise NonFiniteLoss(f"step {step}: the update made weights non-finite ({shown}); training stopped, {kept}")
+
+
 def _record(cfg: TrainConfig, world: World) -> dict[str, Any]:
     import torchvision
 
@@ -120,7 +143,7 @@ def _resume_state(cfg: TrainConfig, run: Path) -> tuple[dict | None, Path | None
     found = list_checkpoints(run)
     if not cfg.resume:
         if found:
-            raise ValueError(
+            raise UserError(
                 f"{run} already holds a run (checkpoints up to step {found[-1][0]}): pass --resume to continue "
                 "it, or choose another --output"
             )
@@ -133,26 +156,67 @@ def _resume_state(cfg: TrainConfig, run: Path) -> tuple[dict | None, Path | None
     changed = [name for name in _FIXED_ON_RESUME if getattr(saved, name) != getattr(cfg, name)]
     if changed:
         detail = ", ".join(f"{n}: {getattr(saved, n)!r} -> {getattr(cfg, n)!r}" for n in changed)
-        raise ValueError(f"--resume: {path} was trained with other settings ({detail})")
+        raise UserError(f"--resume: {path} was trained with other settings ({detail})")
     return state, path
 
 
 def train(cfg: TrainConfig, *, progress: bool = True) -> TrainSummary:
     """Train (or continue) the run ``cfg.output``; returns where it ended.
 
+    The main process holds ``RUN/lock.json`` while it trains (a second run into the same folder
+    is refused, naming the holder; a dead holder's lock is taken over) and first removes what
+    killed checkpoint saves left behind.
+
     Raises:
-        ValueError, FileNotFoundError: a bad dataset, option or run folder (one clear message).
-        NonFiniteLoss: a NaN or inf loss (names the step and the term; no checkpoint is written
+        UserError, FileNotFoundError: a bad dataset, option or run folder (one clear message).
+        LockedError: another live run trains into ``cfg.output``.
+        OutputError: the run folder cannot be written (no space left, read-only): the previous
+            checkpoint is intact.
+        NonFiniteLoss: a NaN or inf loss or weight (names the step; no checkpoint is written
             after it).
+        TrainingInterrupted: SIGINT or SIGTERM; the last finished step was checkpointed first.
     """
-    from insta_dm.data import VISDataset
+    from vis_annotate.lock import acquire
 
     world = setup_world(cfg.device)
     run = Path(cfg.output)
-    state, last = _resume_state(cfg, run)
+    created = not run.exists()
+    lock = acquire(run / LOCK) if world.main else None
+    try:
+        if world.main:
+            for path in sweep_temporaries(run):
+                log.warning("%s: removed, the temporary file of a checkpoint save that was killed", path)
+        with StopSignals() as stop:
+            return _train(cfg, world, run, stop, progress)
+    finally:
+        if lock is not None:
+            lock.release()
+            if created and not any(run.iterdir()):
+                run.rmdir()  # a run refused before it wrote anything leaves no folder
+
+
+def _train_split(cfg: TrainConfig):
+    """The training snippets, or a UserError naming train.txt when it yields none."""
+    from insta_dm.data import VISDataset
+
     dataset = VISDataset(
         cfg.data, "train", height=cfg.height, width=cfg.width, max_instances=cfg.max_instances, augment=True
     )
+    if len(dataset) == 0:
+        listing = Path(cfg.data) / "train.txt"
+        named = [line.strip() for line in listing.read_text(encoding="utf-8").splitlines() if line.strip()]
+        why = (
+            "it lists no sequence"
+            if not named
+            else f"none of its {len(named)} sequence(s) has 3 frames or more (a snippet is a frame and both neighbours)"
+        )
+        raise UserError(f"{listing}: nothing to train on, {why}")
+    return dataset
+
+
+def _train(cfg: TrainConfig, world: World, run: Path, stop: StopSignals, progress: bool) -> TrainSummary:
+    state, last = _resume_state(cfg, run)
+    dataset = _train_split(cfg)
     torch.manual_seed(cfg.seed)  # identical initial weights in every process
     model = build_model(cfg).to(world.device)
     optimizer = _optimizer(model, cfg)
@@ -173,15 +237,18 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainSummary:
     trained = distribute(model, world)
     logger = RunLog(run, world.main, step)
     if world.main:
-        (run / "config.json").write_text(json.dumps(_record(cfg, world), indent=2) + "\n")
+        with output_errors(run):
+            (run / "config.json").write_text(json.dumps(_record(cfg, world), indent=2) + "\n")
     val = _val_dataset(cfg)
     draws = EpochDraws()
     loader = make_loader(
         dataset, draws, batch_size=cfg.batch_size, workers=cfg.workers, pin_memory=world.device.type == "cuda"
     )
+    saved = step if state is not None else None  # the step the newest checkpoint holds
+    signum = None
 
     try:
-        while step < cfg.epochs * cfg.epoch_size:
+        while step < cfg.epochs * cfg.epoch_size and signum is None:
             epoch, done_in_epoch = divmod(step, cfg.epoch_size)
             indices, seeds = epoch_samples(
                 len(dataset), seed=cfg.seed, epoch=epoch, epoch_size=cfg.epoch_size, batch_size=cfg.batch_size,
@@ -189,33 +256,60 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainSummary:
             )  # fmt: skip
             skip = done_in_epoch * cfg.batch_size
             draws.set(indices[skip:], seeds[skip:])
-            for batch in _bar(loader, epoch, cfg, progress and world.main, done_in_epoch):
-                batch = _to_device(batch, world.device)
-                trained.train()
-                out = trained(batch, autocast=amp)
-                _check_finite(step + 1, out.loss, out.terms, last)
-                optimizer.zero_grad(set_to_none=True)
-                scaler.scale(out.loss).backward()
-                scaler.step(optimizer)
-                scaler.update()
-                step += 1
-                if step % cfg.log_every == 0:
-                    logger.scalars(_row(step, epoch, optimizer, out))
-                if cfg.image_every and step % cfg.image_every == 0:
-                    logger.images(step, batch, out.visuals)
-                end_of_epoch = step % cfg.epoch_size == 0
-                if end_of_epoch:
-                    schedule.step()
-                if end_of_epoch or (cfg.checkpoint_every and step % cfg.checkpoint_every == 0):
-                    last = _save(run, cfg, model, optimizer, schedule, scaler, step, world) or last
-            if world.main:
+            try:
+                for batch in _bar(loader, epoch, cfg, progress and world.main, done_in_epoch):
+                    batch = _to_device(batch, world.device)
+                    trained.train()
+                    out = trained(batch, autocast=amp)
+                    _check_finite(step + 1, out.loss, out.terms, last)
+                    optimizer.zero_grad(set_to_none=True)
+                    scaler.scale(out.loss).backward()
+                    scaler.step(optimizer)
+                    scaler.update()
+                    _check_weights(step + 1, model, last)
+                    step += 1
+                    if step % cfg.log_every == 0:
+                        logger.scalars(_row(step, epoch, optimizer, out))
+                    if cfg.image_every and step % cfg.image_every == 0:
+                        logger.images(step, batch, out.visuals)
+                    end_of_epoch = step % cfg.epoch_size == 0
+                    if end_of_epoch:
+                        schedule.step()
+                    if end_of_epoch or (cfg.checkpoint_every and step % cfg.checkpoint_every == 0):
+                        last = _save(run, cfg, model, optimizer, schedule, scaler, step, world) or last
+                        saved = step
+                    signum = stop.requested(world)
+                    if signum is not None:
+                        break
+            except Exception as e:
+                # A signal from the terminal or the scheduler also stops the loader's workers: the
+                # batch that failed was not trained on, so the last finished step is still whole.
+                if stop.signum is None or world.size > 1 or isinstance(e, NonFiniteLoss):
+                    raise _unwrapped(e) from None
+                signum = stop.signum
+            if world.main and signum is None:
                 if not cfg.image_every:
                     logger.images(step, batch, out.visuals)
                 if val is not None and cfg.val_batches:
                     logger.scalars(_validate(model, val, cfg, world, step, epoch))
+        if signum is not None and step < cfg.epochs * cfg.epoch_size:
+            if saved != step:
+                last = _save(run, cfg, model, optimizer, schedule, scaler, step, world) or last
+            raise TrainingInterrupted(signum, step, last)
     finally:
         logger.close()
     return TrainSummary(step=step, epoch=step // cfg.epoch_size, checkpoint=last, output=run)
+
+
+def _unwrapped(error: Exception) -> Exception:
+    """A user's error raised in a DataLoader worker as its own one line (PyTorch re-raises it in the
+    main process with the worker's whole traceback as its message); any other error unchanged."""
+    text = str(error)
+    if not is_user_error(error) or "Original Traceback" not in text:
+        return error
+    last = text.rstrip().splitlines()[-1]
+    m = re.match(r"^[\w.]+: (.*)$", last)
+    return UserError(m.group(1) if m else last)
 
 
 def _to_device(batch: dict, device: torch.device) -> dict:

@@ -45,10 +45,12 @@ class UserError(click.ClickException):
 def _user_errors() -> Iterator[None]:
     """Bad input, missing files or packages, an output that cannot be written: one line and exit
     code 2, not a traceback."""
+    from vis_annotate.errors import error_line
+
     try:
         yield
     except (ValueError, OSError, ImportError) as e:
-        raise UserError(str(e)) from None
+        raise UserError(error_line(e)) from None
 
 
 def _tracker_options(f):
