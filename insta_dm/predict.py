@@ -34,6 +34,7 @@ from insta_dm.odometry import write_poses
 from insta_dm.synthesis import background_mask, forward_project
 from insta_dm.visualize import colorize_disparity
 from vis_annotate.errors import UserError
+from vis_annotate.writers.atomic import output_errors
 
 __all__ = ["Predictor", "Frames", "read_input", "predict", "depth_samples", "write_ply"]
 
@@ -50,17 +51,18 @@ class Predictor:
     def __init__(self, checkpoint: str | Path, *, device: str = "auto") -> None:
         self.checkpoint = resolve_checkpoint(checkpoint)
         state = load_checkpoint(self.checkpoint)
-        cfg = dataclasses.replace(TrainConfig.from_dict(state["config"]), pretrained=None)
+        cfg = _checkpoint_config(self.checkpoint, state)
         if device == "auto":
             device = "cuda" if torch.cuda.is_available() else "cpu"
         self.device = torch.device(device)
         self.model: InstaDM = build_model(cfg)
+        _check_weights_fit(self.checkpoint, cfg, self.model.state_dict(), state["model"])
         self.model.load_state_dict(state["model"])
         self.model.to(self.device).eval()
         self.height, self.width = cfg.height, cfg.width
         self.max_instances = cfg.max_instances
         self.upscale = cfg.objective.upscale
-        self.step = int(state["step"])
+        self.step = int(state.get("step", 0))
 
     def _tensor(self, rgb: np.ndarray) -> torch.Tensor:
         """``[H, W, 3]`` uint8 -> ``[1, 3, h, w]`` in [0, 1] at the network's size."""
@@ -123,6 +125,50 @@ class Predictor:
                 moved, target = fw.image * fw.masks[:, k : k + 1], b * mb[:, k : k + 1]
                 out[k] = pose_vec_to_mat(self.model.obj_pose_net(moved, target).float())[0].cpu().numpy()
         return out
+
+
+def _checkpoint_config(path: Path, state: dict) -> TrainConfig:
+    """The training configuration a checkpoint records (what model its weights are for).
+
+    Raises:
+        UserError: there is none, or not one this version reads (names the checkpoint).
+    """
+    if not isinstance(state.get("config"), dict):
+        raise UserError(f"{path}: the checkpoint records no training configuration (not one insta-dm train wrote)")
+    try:
+        return dataclasses.replace(TrainConfig.from_dict(state["config"]), pretrained=None)
+    except (TypeError, ValueError) as e:  # fields of another version, or values out of range
+        raise UserError(f"{path}: its training configuration does not fit this insta-dm ({e})") from None
+
+
+def _check_weights_fit(path: Path, cfg: TrainConfig, expected: dict, found) -> None:
+    """UserError naming the checkpoint and what does not fit when its weights are not those of the
+    model its configuration describes (another architecture, a missing key, a layer of another shape)."""
+    if not isinstance(found, dict):
+        raise UserError(f"{path}: the checkpoint's model is a {type(found).__name__}, not a state_dict")
+    missing = [k for k in expected if k not in found]
+    unexpected = [k for k in found if k not in expected]
+    shapes = [
+        f"{k} is {list(getattr(found[k], 'shape', [type(found[k]).__name__]))} in the checkpoint, "
+        f"{list(v.shape)} in the model"
+        for k, v in expected.items()
+        if k in found and (not isinstance(found[k], torch.Tensor) or found[k].shape != v.shape)
+    ]
+    problems = []
+    if missing:
+        problems.append(f"{len(missing)} weight(s) missing ({_first(missing)})")
+    if unexpected:
+        problems.append(f"{len(unexpected)} unknown weight(s) ({_first(unexpected)})")
+    if shapes:
+        problems.append(f"{len(shapes)} of another shape ({_first(shapes)})")
+    if problems:
+        raise UserError(
+            f"{path}: the weights do not fit the {cfg.arch} model its configuration describes: {'; '.join(problems)}"
+        )
+
+
+def _first(items: list[str], n: int = 2) -> str:
+    return ", ".join(items[:n]) + (", ..." if len(items) > n else "")
 
 
 @dataclass(frozen=True)
@@ -258,6 +304,14 @@ def predict(
         The number of frames written per sequence.
     """
     output = Path(output)
+    with output_errors(output):
+        output.mkdir(parents=True, exist_ok=True)
+        return _predict(predictor, sequences, output, point_cloud, progress)
+
+
+def _predict(
+    predictor: Predictor, sequences: list[Frames], output: Path, point_cloud: bool, progress: bool
+) -> dict[str, int]:
     counts = {}
     for seq in sequences:
         n = len(seq.stems)

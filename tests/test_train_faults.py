@@ -22,7 +22,7 @@ from insta_dm.cli import main
 from vis_annotate.errors import UserError, error_line
 
 H, W = SMALL
-_PROGRESS = re.compile(r"^epoch \d+/\d+: ")  # tqdm's bar
+_PROGRESS = re.compile(r"\d+%\|.*\| *\d+/\d+ \[")  # tqdm's bar
 
 
 def _train_args(data: Path, output: Path, *extra: str) -> list[str]:
@@ -33,7 +33,7 @@ def _train_args(data: Path, output: Path, *extra: str) -> list[str]:
 
 def _one_line(result) -> str:
     """The error line of a failed command (and that it is the only line of its output)."""
-    lines = [line for line in result.output.splitlines() if line.strip() and not _PROGRESS.match(line)]
+    lines = [line for line in result.output.splitlines() if line.strip() and not _PROGRESS.search(line)]
     assert "Traceback" not in result.output
     assert len(lines) == 1, result.output
     return lines[0]
@@ -283,3 +283,66 @@ def test_a_train_split_without_a_snippet_names_train_txt(small_vis_dataset, tmp_
     line = _one_line(result)
     assert str(data / "train.txt") in line and "none of its 1 sequence(s) has 3 frames" in line
     assert not (tmp_path / "run").exists()
+
+
+def _broken_checkpoint(small_checkpoint: Path, dst: Path, change) -> Path:
+    state = torch.load(small_checkpoint, weights_only=True)
+    change(state)
+    torch.save(state, dst)
+    return dst
+
+
+def _another_arch(state):
+    state["config"]["arch"] = "dispresnet"
+
+
+def _no_config(state):
+    del state["config"]
+
+
+def _missing_key(state):
+    del state["model"][next(k for k in state["model"] if k.startswith("ego_pose_net."))]
+
+
+def _other_shape(state):
+    key = next(k for k in state["model"] if k.endswith(".weight") and state["model"][k].ndim == 4)
+    state["model"][key] = torch.zeros(3, 3, 3, 3)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (_another_arch, "do not fit the dispresnet model"),
+        (_no_config, "records no training configuration"),
+        (_missing_key, "1 weight(s) missing (ego_pose_net."),
+        (_other_shape, "1 of another shape"),
+    ],
+)
+def test_predict_with_a_checkpoint_that_does_not_fit_names_it(small_checkpoint, small_vis_dataset, tmp_path, change, message):
+    checkpoint = _broken_checkpoint(small_checkpoint, tmp_path / "bad.pt", change)
+    out = tmp_path / "pred"
+    result = CliRunner().invoke(main, ["predict", "--checkpoint", str(checkpoint), "--input", str(small_vis_dataset), "--output", str(out)])
+    assert result.exit_code == 2, result.output
+    line = _one_line(result)
+    assert line.startswith(f"Error: {checkpoint}: ") and message in line, line
+    assert not out.exists()
+
+
+def test_predict_into_an_output_it_cannot_write_is_one_line(small_checkpoint, small_vis_dataset, tmp_path, monkeypatch):
+    (tmp_path / "file").write_text("")
+    under_a_file = tmp_path / "file" / "pred"
+    args = ["predict", "--checkpoint", str(small_checkpoint), "--input", str(small_vis_dataset), "--output"]
+    result = CliRunner().invoke(main, [*args, str(under_a_file)])
+    assert result.exit_code == 2
+    assert _one_line(result) == f"Error: {under_a_file}: not a directory"
+
+    import numpy as np
+
+    def read_only(path, *a, **kw):
+        raise OSError(errno.EROFS, "Read-only file system", str(path))
+
+    monkeypatch.setattr(np, "save", read_only)
+    out = tmp_path / "pred"
+    result = CliRunner().invoke(main, [*args, str(out)])
+    assert result.exit_code == 2
+    assert _one_line(result) == f"Error: {out}: read-only file system (choose another --output)"

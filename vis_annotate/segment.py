@@ -29,7 +29,24 @@ from vis_annotate.weights import file_record, load_weights, weights_path
 if TYPE_CHECKING:
     from vis_annotate.sources import Sequence
 
-__all__ = ["Segmenter", "CocoJsonSegmenter", "MaskRCNNSegmenter", "SEGMENTERS", "build_segmenter"]
+__all__ = ["COCO_CATEGORIES", "Segmenter", "CocoJsonSegmenter", "MaskRCNNSegmenter", "SEGMENTERS", "build_segmenter"]
+
+
+_NAMES = (
+    "person bicycle car motorcycle airplane bus train truck boat traffic_light fire_hydrant _ stop_sign "
+    "parking_meter bench bird cat dog horse sheep cow elephant bear zebra giraffe _ backpack umbrella _ _ "
+    "handbag tie suitcase frisbee skis snowboard sports_ball kite baseball_bat baseball_glove skateboard "
+    "surfboard tennis_racket bottle _ wine_glass cup fork knife spoon bowl banana apple sandwich orange "
+    "broccoli carrot hot_dog pizza donut cake chair couch potted_plant bed _ dining_table _ _ toilet _ tv "
+    "laptop mouse remote keyboard cell_phone microwave oven toaster sink refrigerator _ book clock vase "
+    "scissors teddy_bear hair_drier toothbrush"
+)  # "_": an id COCO left unused
+#: The COCO detection categories (id -> name) a file's ``categories`` are placed by.
+COCO_CATEGORIES: dict[int, str] = {
+    i: name.replace("_", " ") for i, name in enumerate(_NAMES.split(), start=1) if name != "_"
+}
+_COCO_IDS = {name: i for i, name in COCO_CATEGORIES.items()}
+_NAME_ALIASES = {"pedestrian": "person", "motorbike": "motorcycle", "bike": "bicycle"}
 
 
 class Segmenter(Protocol):
@@ -49,12 +66,17 @@ class CocoJsonSegmenter:
     """Detections of any off-the-shelf segmenter, imported from a COCO dataset-style JSON.
 
     ``images[]`` carry a unique ``id`` and ``file_name`` ``<seq>/<frame file>`` (and optionally the
-    frame file's ``height`` and ``width``); ``annotations[]`` carry ``image_id``, ``category_id``
-    (COCO ids), ``segmentation`` (RLE with compressed or uncompressed counts, or polygons) and
+    frame file's ``height`` and ``width``); ``annotations[]`` carry ``image_id``, ``category_id``,
+    ``segmentation`` (RLE with compressed or uncompressed counts, or polygons) and
     optionally ``score`` (1.0 when absent). Masks are in the pixels of the frame files, and are then
     cropped and resized (nearest) as the frames are, or in the pixels of the frames as written to
     ``image/`` (a segmenter run on those), and are then taken as they are. A mask of any other size
     is an error, never stretched.
+
+    ``category_id`` is a COCO id, unless the file has ``categories[]`` that name its ids (a
+    segmenter's own label map, 1 = car, 2 = person): then each id means the COCO category of its
+    name (:data:`COCO_CATEGORIES`, or ``pedestrian`` / ``motorbike``), and a name that is no COCO
+    category is refused where an annotation uses it.
 
     Args:
         path: the JSON file.
@@ -89,8 +111,11 @@ class CocoJsonSegmenter:
         self._anns: dict[object, list[dict]] = defaultdict(list)
         if not isinstance(data["annotations"], list):
             raise ValueError(f"{self.path}: 'annotations' must be a list, got {type(data['annotations']).__name__}")
+        to_coco = self._category_map(data.get("categories"))
         for ann in data["annotations"]:
             self._check_annotation(ann, ids)
+            if to_coco is not None:
+                ann = self._to_coco(ann, to_coco)
             self._anns[ann["image_id"]].append(ann)
         if not self._images:
             raise ValueError(f"{self.path}: lists no images (expected entries with file_name '<seq>/<frame file>')")
@@ -122,6 +147,40 @@ class CocoJsonSegmenter:
             by_id[image_id] = name
             by_name[name] = img
         return by_name
+
+    def _category_map(self, categories: object) -> dict[int, int | str] | None:
+        """The file's category id -> COCO id (or the name no COCO category has), None when the file
+        names no categories (its ids are COCO's)."""
+        if categories is None or categories == []:
+            return None
+        if not isinstance(categories, list) or not all(isinstance(c, dict) and "id" in c for c in categories):
+            raise ValueError(f"{self.path}: 'categories' must be a list of objects with an 'id' and a 'name'")
+        if not any("name" in c for c in categories):
+            return None  # ids without names: nothing says they are not COCO's
+        to_coco: dict[int, int | str] = {}
+        for c in categories:
+            if c["id"] in to_coco:
+                raise ValueError(f"{self.path}: category id {c['id']!r} is listed twice in 'categories'")
+            name = " ".join(str(c.get("name", "")).lower().replace("_", " ").split())
+            name = _NAME_ALIASES.get(name, name)
+            to_coco[c["id"]] = _COCO_IDS.get(name, str(c.get("name", "")))
+        return to_coco
+
+    def _to_coco(self, ann: dict, to_coco: dict[int, int | str]) -> dict:
+        """``ann`` with its category id the COCO id of its category's name."""
+        cat = ann["category_id"]
+        if cat not in to_coco:
+            raise ValueError(
+                f"{self.path}: annotation {ann.get('id')}: category_id {cat} is not in 'categories' "
+                f"(which lists {sorted(to_coco)})"
+            )
+        coco = to_coco[cat]
+        if isinstance(coco, str):
+            raise ValueError(
+                f"{self.path}: annotation {ann.get('id')}: category {cat} {coco!r} is no COCO category, so the "
+                "file's label map cannot be placed (name the categories as COCO does: person, car, truck, ...)"
+            )
+        return {**ann, "category_id": coco}
 
     def _check_annotation(self, ann: object, ids: set) -> None:
         if not isinstance(ann, dict) or "image_id" not in ann or "segmentation" not in ann or "category_id" not in ann:
