@@ -88,6 +88,11 @@ class RunConfig:
             raise ValueError(f"--batch-size must be a whole number of frames >= 1, got {self.batch_size!r}")
         if self.segmenter == "coco-json" and not self.detections:
             raise ValueError(f"dataset {self.dataset!r} imports detections: pass --detections FILE (COCO JSON)")
+        if self.segmenter != "coco-json" and self.detections:
+            raise ValueError(
+                f"--detections {self.detections} would be unused: the segmenter is {self.segmenter} "
+                "(leave out --segmenter to import the file)"
+            )
 
     @property
     def runs_models(self) -> bool:
@@ -268,9 +273,13 @@ def resolve_config(dataset: str, input: str | Path, output: str | Path, **overri
     """The preset of ``dataset`` with every override that is not None applied.
 
     Overrides are :class:`RunConfig` or :class:`TrackerConfig` field names (``tau=0.6``); a
-    tracker setting overrides the preset's ``[track]`` value.
+    tracker setting overrides the preset's ``[track]`` value. ``detections`` makes the segmenter
+    ``coco-json`` (the file's detections are imported) unless ``segmenter`` is given too, which
+    then must be ``coco-json``.
     """
     values = load_preset(dataset)
+    if overrides.get("detections") and overrides.get("segmenter") is None:
+        values["segmenter"] = "coco-json"  # a detections file given means imported detections
     tracker = values.pop("tracker", {})
     tracker_keys = {f.name for f in dataclasses.fields(TrackerConfig)}
     for key, value in overrides.items():
