@@ -207,6 +207,8 @@ def _read_sequence(root: Path, name: str) -> tuple[_Sequence | None, list[str]]:
         problems.append(
             f"instances/{name}/ has {len(extra)} id map(s) of no frame in image/{name}/ ({_examples(extra)})"
         )
+    if not problems:
+        problems += _check_headers(root, name, frames)
     cam = image_dir / "cam.txt"
     if not cam.is_file():
         return None, [*problems, f"image/{name}/cam.txt is missing"]
@@ -215,6 +217,66 @@ def _read_sequence(root: Path, name: str) -> tuple[_Sequence | None, list[str]]:
     except ValueError as err:
         return None, [*problems, str(err)]
     return _Sequence(name, tuple(frames), K), problems
+
+
+def _png_header(path: Path) -> tuple[int, int, int, int] | None:
+    """``(width, height, bit depth, colour type)`` from a PNG's IHDR chunk, None if it is not a PNG."""
+    with path.open("rb") as f:
+        head = f.read(26)
+    if len(head) < 26 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big"), head[24], head[25]
+
+
+_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def _jpeg_size(path: Path) -> tuple[int, int] | None:
+    """``(width, height)`` from a JPEG's frame header (the markers before it are skipped, nothing is
+    decoded), None if it is not a JPEG or has no frame header."""
+    with path.open("rb") as f:
+        if f.read(2) != b"\xff\xd8":
+            return None
+        while True:
+            marker = f.read(2)
+            if len(marker) < 2 or marker[0] != 0xFF:
+                return None
+            while marker[1] == 0xFF:  # fill bytes
+                marker = marker[1:] + f.read(1)
+            length = f.read(2)
+            if len(length) < 2:
+                return None
+            if marker[1] in _SOF:
+                body = f.read(5)
+                return (int.from_bytes(body[3:5], "big"), int.from_bytes(body[1:3], "big")) if len(body) == 5 else None
+            f.seek(int.from_bytes(length, "big") - 2, 1)
+
+
+def _check_headers(root: Path, name: str, frames: list[str]) -> list[str]:
+    """What the file headers of a sequence show wrong, before any decoding: id maps that are not
+    16-bit single-channel PNGs, frames of two sizes, id maps of another size than their frames.
+    (A DataLoader worker would find them only at the step that loads them.)"""
+    problems, size = [], None
+    for stem in frames:
+        frame = Path("image") / name / f"{stem}.jpg"
+        id_map = Path("instances") / name / f"{stem}.png"
+        jpeg = _jpeg_size(root / frame)
+        if jpeg is None:
+            problems.append(f"{frame} is not a JPEG file")
+        elif size is None:
+            size, first = jpeg, frame
+        elif jpeg != size:
+            problems.append(f"{frame} is {jpeg[0]}x{jpeg[1]}, {first} {size[0]}x{size[1]} (one size a sequence)")
+        png = _png_header(root / id_map)
+        if png is None:
+            problems.append(f"{id_map} is not a PNG file")
+        elif png[2:] != (16, 0):
+            problems.append(f"{id_map} is not a 16-bit single-channel id map (bit depth {png[2]}, colour type {png[3]})")
+        elif jpeg is not None and png[:2] != jpeg:
+            problems.append(f"{id_map} is {png[0]}x{png[1]}, its frame {jpeg[0]}x{jpeg[1]}")
+        if len(problems) >= 3:
+            break
+    return problems
 
 
 def _read_image(path: Path) -> np.ndarray:

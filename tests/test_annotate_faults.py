@@ -98,3 +98,52 @@ def test_detections_with_a_mask_rcnn_preset_import_them_or_are_refused(synth, tm
     assert result.exit_code == 2
     assert f"--detections {detections} would be unused: the segmenter is maskrcnn" in result.output
     assert "Traceback" not in result.output and not out.exists()
+
+
+def _moving_frames(n: int = 16, h: int = 64, w: int = 96) -> list[np.ndarray]:
+    """BGR frames of a textured scene panning 4 pixels a frame (every block changes)."""
+    rng = np.random.default_rng(0)
+    scene = cv2.GaussianBlur((rng.random((h, w + 4 * n, 3)) * 255).astype(np.uint8), (7, 7), 2)
+    return [np.ascontiguousarray(scene[:, 4 * t : 4 * t + w]) for t in range(n)]
+
+
+def _garble_frame(path: Path, index: int) -> None:
+    """Overwrite part of the entropy-coded data of MJPG frame ``index`` (its headers kept, so it still decodes)."""
+    data = bytearray(path.read_bytes())
+    starts = [i for i in range(len(data) - 1) if data[i] == 0xFF and data[i + 1] == 0xD8]
+    scan = data.index(b"\xff\xda", starts[index])  # start of scan: the compressed pixels follow
+    data[scan + 300 : scan + 700] = np.random.default_rng(1).integers(0, 256, 400, dtype=np.uint8).tobytes()
+    path.write_bytes(bytes(data))
+
+
+def test_a_damaged_video_frame_fails_its_sequence_naming_file_and_frame(tmp_path):
+    from source_trees import box_detections, write_video
+
+    from vis_annotate.sources import build_source
+
+    videos = tmp_path / "videos"
+    videos.mkdir()
+    frames = _moving_frames()
+    write_video(videos / "good.avi", frames)
+    write_video(videos / "bad.avi", frames)
+    write_video(videos / "still.avi", [frames[0]] * 3 + frames[:5] + [frames[4]] * 3)  # stops: not damage
+    _garble_frame(videos / "bad.avi", 9)
+    source = build_source("video", videos)
+    assert len(source.sequence("good")) == 16 and len(source.sequence("still")) == 11
+    with pytest.raises(ValueError, match=rf"^{videos / 'bad.avi'}: frame 9 is damaged: \d+% of it is a copy of frame 8"):
+        len(source.sequence("bad"))
+
+    names = {name: [f"{t:06d}.jpg" for t in range(n)] for name, n in [("good", 16), ("bad", 16), ("still", 11)]}
+    detections = tmp_path / "detections.json"
+    box_detections(detections, names, 64, 96)
+    out = tmp_path / "out"
+    args = ["run", "--dataset", "video", "--input", str(videos), "--output", str(out), "--detections", str(detections)]
+    args += ["--flow", "dis"]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 1, result.output
+    assert "2 annotated" in result.output and "1 failed" in result.output
+    failed = json.loads((out / ".state" / "bad" / "failed.json").read_text())["error"]
+    assert "bad.avi: frame 9 is damaged" in failed
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert "frame 9 is damaged" in json.dumps(manifest)
+    assert not (out / "image" / "bad").exists() or not any((out / "image" / "bad").glob("*.jpg"))

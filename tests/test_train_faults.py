@@ -346,3 +346,35 @@ def test_predict_into_an_output_it_cannot_write_is_one_line(small_checkpoint, sm
     result = CliRunner().invoke(main, [*args, str(out)])
     assert result.exit_code == 2
     assert _one_line(result) == f"Error: {out}: read-only file system (choose another --output)"
+
+
+def test_bad_id_maps_and_frame_sizes_fail_before_step_1(small_vis_dataset, tmp_path):
+    import cv2
+    import numpy as np
+
+    data = _copy_dataset(small_vis_dataset, tmp_path / "data")
+    name = sorted(p.name for p in (data / "image").iterdir())[0]
+    id_map = data / "instances" / name / "000002.png"
+    cv2.imwrite(str(id_map), np.zeros((H, W), np.uint8))  # 8-bit: class ids above 255 lost
+    frame = data / "image" / name / "000004.jpg"
+    cv2.imwrite(str(frame), np.zeros((H, W + 32, 3), np.uint8))
+    run_dir = tmp_path / "run"
+    result = CliRunner().invoke(main, _train_args(data, run_dir))
+    assert result.exit_code == 2
+    line = _one_line(result)
+    assert f"instances/{name}/000002.png is not a 16-bit single-channel id map (bit depth 8" in line
+    assert f"image/{name}/000004.jpg is {W + 32}x{H}, image/{name}/000000.jpg {W}x{H}" in line
+    assert not run_dir.exists()
+
+
+def test_a_bad_file_found_by_a_loader_worker_is_its_one_line(small_vis_dataset, tmp_path):
+    data = _copy_dataset(small_vis_dataset, tmp_path / "data")
+    for id_map in (data / "instances").rglob("*.png"):  # a good header, then garbage: only decoding finds it
+        id_map.write_bytes(id_map.read_bytes()[:33] + b"\0" * 50)
+    run_dir = tmp_path / "run"
+    result = CliRunner().invoke(main, _train_args(data, run_dir, "--workers", "1"))
+    assert result.exit_code == 2, result.output
+    line = _one_line(result)
+    expected = rf"Error: {data}/instances/\S+\.png: cannot read the instance id map \(missing or not an image\)"
+    assert re.fullmatch(expected, line), line
+    assert list_checkpoints(run_dir) == []

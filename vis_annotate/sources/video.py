@@ -6,6 +6,14 @@ the zero-padded indices of the frames in the original video (at least 6 digits),
 keeps the original index, and a detections file names frame ``i`` ``<seq>/<stem>.jpg``, as the
 frame is written to ``image/``. Knowing which frames a video has means decoding it once; that
 is done when the frames are first needed and cached (:mod:`vis_annotate.sources.sequence`).
+
+That pass also looks for damaged frames. A decoder conceals a garbled frame (an MJPG frame
+overwritten, a few kB of an MP4 lost) by copying its predecessor into what it could not decode,
+and OpenCV returns the result as a good frame. In a video whose frames all change (the camera
+moves), a frame that is in large part, or wholly, a copy of its predecessor while both its
+neighbours change is such a frame (:func:`frozen_frames`): the sequence fails, naming the file
+and the frame, rather than being annotated with a frame that is not the video's. (A video with
+duplicated frames at a regular rate, a frame-rate conversion, has many: those are left alone.)
 """
 
 from __future__ import annotations
@@ -18,13 +26,51 @@ import numpy as np
 from vis_annotate.sources.camera import CameraSpec
 from vis_annotate.sources.sequence import FrameOptions, Sequence, file_stamp
 
-__all__ = ["VIDEO_SUFFIXES", "VideoSequence", "VideoSource"]
+__all__ = ["VIDEO_SUFFIXES", "VideoSequence", "VideoSource", "frozen_frames", "unchanged_share"]
 
 VIDEO_SUFFIXES = (".mp4", ".m4v", ".mov", ".avi", ".mkv", ".webm", ".mpg", ".mpeg", ".ts", ".wmv", ".flv")
 
 #: Containers that store no frame count (MKV, WebM) give one estimated from the duration, which can
 #: be a frame or two too high; a video that ends earlier than that is taken as damaged.
 _COUNT_SLACK = 2
+#: Damaged frames (:func:`frozen_frames`): a block (16 x 16 pixels) whose mean absolute difference
+#: to the previous frame is under this many grey levels is unchanged ...
+_FROZEN_LEVEL = 0.5
+#: ... a frame with at least this share of unchanged blocks is a (partial) copy, when its neighbours
+#: have at most ``_MOVING_SHARE`` unchanged blocks (they change everywhere: the camera moves) ...
+_COPY_SHARE = 0.25
+_MOVING_SHARE = 0.05
+#: ... unless the video has three or more such frames, more often than once in this many
+#: (duplicated frames of a frame-rate conversion).
+_DUPLICATE_RATE = 20
+_BLOCK = 16
+
+
+def unchanged_share(previous: np.ndarray, grey: np.ndarray) -> float:
+    """The share of 16 x 16 blocks of a grey frame ``[H, W]`` whose mean absolute difference to
+    ``previous`` is under ``_FROZEN_LEVEL`` grey levels."""
+    diff = cv2.absdiff(previous, grey)
+    h, w = max(1, diff.shape[0] // _BLOCK), max(1, diff.shape[1] // _BLOCK)
+    blocks = cv2.resize(diff[: h * _BLOCK, : w * _BLOCK], (w, h), interpolation=cv2.INTER_AREA)
+    return float((blocks.astype(np.float32) < _FROZEN_LEVEL).mean())
+
+
+def frozen_frames(unchanged: list[float]) -> list[tuple[int, float]]:
+    """The frames that are in large part a copy of their predecessor while the video moves (module
+    docstring), with the share of their blocks copied.
+
+    Args:
+        unchanged: for each frame after the first, :func:`unchanged_share` to its predecessor
+            (``unchanged[t - 1]`` is frame ``t``'s).
+    """
+    share = [1.0, *unchanged]  # share[t]: frame t against frame t - 1
+    found = []
+    for t in range(2, len(share)):
+        after = share[t + 1] if t + 1 < len(share) else 0.0
+        if share[t] >= _COPY_SHARE and share[t - 1] <= _MOVING_SHARE and after <= _MOVING_SHARE:
+            found.append((t, share[t]))
+    duplicated = len(found) >= 3 and len(found) * _DUPLICATE_RATE > len(share)  # a frame-rate conversion
+    return [] if duplicated else found
 
 
 class VideoSequence(Sequence):
@@ -52,11 +98,18 @@ class VideoSequence(Sequence):
 
     def _count(self) -> int:
         capture = self._open()
+        count, previous, unchanged = 0, None, []
         try:
             announced = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
-            count = 0
-            while capture.grab():
+            while True:
+                ok, bgr = capture.read()
+                if not ok or bgr is None:
+                    break
                 count += 1
+                grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+                if previous is not None and previous.shape == grey.shape:
+                    unchanged.append(unchanged_share(previous, grey))
+                previous = grey
         finally:
             capture.release()
         if count == 0:
@@ -65,6 +118,14 @@ class VideoSequence(Sequence):
             raise ValueError(
                 f"{self.path}: frame {count} cannot be decoded, though the file announces {announced} frames "
                 "(truncated or damaged)"
+            )
+        frozen = frozen_frames(unchanged)
+        if frozen:
+            t, share = frozen[0]
+            more = f" (and {len(frozen) - 1} more frame(s))" if len(frozen) > 1 else ""
+            raise ValueError(
+                f"{self.path}: frame {t} is damaged{more}: {share:.0%} of it is a copy of frame {t - 1} while the "
+                "video moves (the decoder concealed an error there)"
             )
         return count
 
