@@ -130,16 +130,25 @@ def check_setup(cfg: RunConfig, sequences: Sequence[PlannedSequence]) -> None:
     detect = segmenter(cfg)
     if cfg.segmenter != "coco-json" or not sequences:
         return
-    listed = [p.sequence for p in sequences if p.sequence is not None]
-    unmatched = [seq for seq in listed if not any(detect.has(f"{seq.name}/{f}") for f in seq.frame_names)]
+    listed = [(p.sequence, names) for p in sequences if p.sequence is not None and (names := _frame_names(p.sequence))]
+    unmatched = [(seq, names) for seq, names in listed if not any(detect.has(f"{seq.name}/{f}") for f in names)]
     if listed and len(unmatched) == len(listed):
-        example = unmatched[0]
+        example, names = unmatched[0]
         raise ValueError(
             f"{cfg.detections}: no image entry matches a frame of the input: expected file_name like "
-            f"'{example.name}/{example.frame_names[0]}', found e.g. {detect.example_names(3)}"
+            f"'{example.name}/{names[0]}', found e.g. {detect.example_names(3)}"
         )
-    for seq in unmatched:
+    for seq, _ in unmatched:
         log.warning("%s: no detections listed for any frame of %s", cfg.detections, seq.name)
+
+
+def _frame_names(seq) -> list[str] | None:
+    """The sequence's frame names; None for a sequence whose frames cannot be listed (a damaged
+    video): it fails on its own when it is annotated, naming the file, and the others go on."""
+    try:
+        return seq.frame_names
+    except ValueError:
+        return None
 
 
 @contextlib.contextmanager
