@@ -236,10 +236,12 @@ def train_options() -> list[TrainOption]:
             if g.name == "weights":
                 for w in dataclasses.fields(LossWeights):
                     path = ("objective", "weights", w.name)
-                    options.append(TrainOption(f"{w.name}_weight", path, w.default, float, WEIGHT_HELP.get(w.name, "")))
+                    help = WEIGHT_HELP.get(w.name, "")
+                    options.append(TrainOption(f"{w.name}_weight", path, w.default, float, help))
             elif g.name not in NOT_OFFERED:
                 help = OBJECTIVE_HELP.get(g.name, "")
-                options.append(TrainOption(g.name, ("objective", g.name), g.default, _kind(g), help, _CHOICES.get(g.name)))
+                path = ("objective", g.name)
+                options.append(TrainOption(g.name, path, g.default, _kind(g), help, _CHOICES.get(g.name)))
     return options
 
 

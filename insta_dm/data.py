@@ -271,7 +271,7 @@ def _check_headers(root: Path, name: str, frames: list[str]) -> list[str]:
         if png is None:
             problems.append(f"{id_map} is not a PNG file")
         elif png[2:] != (16, 0):
-            problems.append(f"{id_map} is not a 16-bit single-channel id map (bit depth {png[2]}, colour type {png[3]})")
+            problems.append(f"{id_map} is not a 16-bit single-channel id map (bit depth {png[2]}, colour {png[3]})")
         elif jpeg is not None and png[:2] != jpeg:
             problems.append(f"{id_map} is {png[0]}x{png[1]}, its frame {jpeg[0]}x{jpeg[1]}")
         if len(problems) >= 3:

@@ -256,8 +256,10 @@ def _train(cfg: TrainConfig, world: World, run: Path, stop: StopSignals, progres
             )  # fmt: skip
             skip = done_in_epoch * cfg.batch_size
             draws.set(indices[skip:], seeds[skip:])
+            in_step = False
             try:
                 for batch in _bar(loader, epoch, cfg, progress and world.main, done_in_epoch):
+                    in_step = True
                     batch = _to_device(batch, world.device)
                     trained.train()
                     out = trained(batch, autocast=amp)
@@ -278,14 +280,18 @@ def _train(cfg: TrainConfig, world: World, run: Path, stop: StopSignals, progres
                     if end_of_epoch or (cfg.checkpoint_every and step % cfg.checkpoint_every == 0):
                         last = _save(run, cfg, model, optimizer, schedule, scaler, step, world) or last
                         saved = step
+                    in_step = False
                     signum = stop.requested(world)
                     if signum is not None:
                         break
             except Exception as e:
                 # A signal from the terminal or the scheduler also stops the loader's workers: the
-                # batch that failed was not trained on, so the last finished step is still whole.
-                if stop.signum is None or world.size > 1 or isinstance(e, NonFiniteLoss):
-                    raise _unwrapped(e) from None
+                # batch that failed to load was not trained on, so the last finished step is whole.
+                if in_step or stop.signum is None or world.size > 1:
+                    unwrapped = _unwrapped(e)
+                    if unwrapped is e:
+                        raise
+                    raise unwrapped from None
                 signum = stop.signum
             if world.main and signum is None:
                 if not cfg.image_every:

@@ -5,7 +5,6 @@ fault and checks the message, the exit status and what is on disk."""
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import cv2
@@ -30,7 +29,8 @@ def synth(tmp_path_factory) -> Path:
 
 def _relabelled(detections: dict, ids: dict[int, int], names: dict[int, str]) -> dict:
     """The detections with the category ids renumbered ``ids`` and ``categories`` naming them."""
-    out = {**detections, "annotations": [{**a, "category_id": ids[a["category_id"]]} for a in detections["annotations"]]}
+    annotations = [{**a, "category_id": ids[a["category_id"]]} for a in detections["annotations"]]
+    out = {**detections, "annotations": annotations}
     out["categories"] = [{"id": i, "name": n} for i, n in names.items()]
     return out
 
@@ -79,7 +79,8 @@ def test_a_label_map_it_cannot_place_is_refused_naming_the_file(synth, tmp_path)
     args = ["run", "--input", str(synth / "input"), "--output", str(out), "--detections", str(bad)]
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 2
-    assert f"{bad}: annotation " in result.output and f"category {ids[3]} 'vehicle' is no COCO category" in result.output
+    assert f"{bad}: annotation " in result.output
+    assert f"category {ids[3]} 'vehicle' is no COCO category" in result.output
     assert "Traceback" not in result.output and not (out / "image").exists()
 
     detections["categories"] = [{"id": 3, "name": "car"}]  # annotations of ids it does not list
@@ -130,7 +131,8 @@ def test_a_damaged_video_frame_fails_its_sequence_naming_file_and_frame(tmp_path
     _garble_frame(videos / "bad.avi", 9)
     source = build_source("video", videos)
     assert len(source.sequence("good")) == 16 and len(source.sequence("still")) == 11
-    with pytest.raises(ValueError, match=rf"^{videos / 'bad.avi'}: frame 9 is damaged: \d+% of it is a copy of frame 8"):
+    damaged = rf"^{videos / 'bad.avi'}: frame 9 is damaged: \d+% of it is a copy of frame 8"
+    with pytest.raises(ValueError, match=damaged):
         len(source.sequence("bad"))
 
     names = {name: [f"{t:06d}.jpg" for t in range(n)] for name, n in [("good", 16), ("bad", 16), ("still", 11)]}

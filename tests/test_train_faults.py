@@ -318,10 +318,13 @@ def _other_shape(state):
         (_other_shape, "1 of another shape"),
     ],
 )
-def test_predict_with_a_checkpoint_that_does_not_fit_names_it(small_checkpoint, small_vis_dataset, tmp_path, change, message):
+def test_predict_with_a_checkpoint_that_does_not_fit_names_it(
+    small_checkpoint, small_vis_dataset, tmp_path, change, message
+):
     checkpoint = _broken_checkpoint(small_checkpoint, tmp_path / "bad.pt", change)
     out = tmp_path / "pred"
-    result = CliRunner().invoke(main, ["predict", "--checkpoint", str(checkpoint), "--input", str(small_vis_dataset), "--output", str(out)])
+    args = ["predict", "--checkpoint", str(checkpoint), "--input", str(small_vis_dataset), "--output", str(out)]
+    result = CliRunner().invoke(main, args)
     assert result.exit_code == 2, result.output
     line = _one_line(result)
     assert line.startswith(f"Error: {checkpoint}: ") and message in line, line
