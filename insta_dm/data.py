@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from insta_dm.geometry import crop_intrinsics, scale_intrinsics
+from vis_annotate.errors import UserError
 from vis_annotate.writers.mots import OBJECT_ID_BASE as _TRACK_MODULUS  # object id = class_id * 1000 + track_id
 
 __all__ = ["MAX_SCALE", "SPLITS", "SnippetTransform", "VISDataset", "read_intrinsics"]
@@ -58,12 +59,12 @@ def read_intrinsics(path: str | Path) -> np.ndarray:
     try:
         K = np.array(Path(path).read_text().split(), dtype=np.float64)
     except ValueError:
-        raise ValueError(f"{path}: expected 9 numbers (3x3 intrinsics), found text that is not a number") from None
+        raise UserError(f"{path}: expected 9 numbers (3x3 intrinsics), found text that is not a number") from None
     if K.size != 9 or not np.isfinite(K).all():
-        raise ValueError(f"{path}: expected 9 finite numbers (3x3 intrinsics), got {K.size} values")
+        raise UserError(f"{path}: expected 9 finite numbers (3x3 intrinsics), got {K.size} values")
     K = K.reshape(3, 3)
     if not np.array_equal(K[2], [0, 0, 1]) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError(f"{path}: not pinhole intrinsics (expected fx, fy > 0 and a last row 0 0 1), got {K.tolist()}")
+        raise UserError(f"{path}: not pinhole intrinsics (expected fx, fy > 0 and a last row 0 0 1), got {K.tolist()}")
     return K
 
 
@@ -186,7 +187,7 @@ def _scan(root: Path, split: str | None) -> list[_Sequence]:
         else:
             sequences.append(sequence)
     if problems:
-        raise ValueError(f"{root} is not a vis-annotate dataset: {'; '.join(problems)}")
+        raise UserError(f"{root} is not a vis-annotate dataset: {'; '.join(problems)}")
     return sequences
 
 
@@ -206,6 +207,8 @@ def _read_sequence(root: Path, name: str) -> tuple[_Sequence | None, list[str]]:
         problems.append(
             f"instances/{name}/ has {len(extra)} id map(s) of no frame in image/{name}/ ({_examples(extra)})"
         )
+    if not problems:
+        problems += _check_headers(root, name, frames)
     cam = image_dir / "cam.txt"
     if not cam.is_file():
         return None, [*problems, f"image/{name}/cam.txt is missing"]
@@ -216,10 +219,70 @@ def _read_sequence(root: Path, name: str) -> tuple[_Sequence | None, list[str]]:
     return _Sequence(name, tuple(frames), K), problems
 
 
+def _png_header(path: Path) -> tuple[int, int, int, int] | None:
+    """``(width, height, bit depth, colour type)`` from a PNG's IHDR chunk, None if it is not a PNG."""
+    with path.open("rb") as f:
+        head = f.read(26)
+    if len(head) < 26 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big"), head[24], head[25]
+
+
+_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def _jpeg_size(path: Path) -> tuple[int, int] | None:
+    """``(width, height)`` from a JPEG's frame header (the markers before it are skipped, nothing is
+    decoded), None if it is not a JPEG or has no frame header."""
+    with path.open("rb") as f:
+        if f.read(2) != b"\xff\xd8":
+            return None
+        while True:
+            marker = f.read(2)
+            if len(marker) < 2 or marker[0] != 0xFF:
+                return None
+            while marker[1] == 0xFF:  # fill bytes
+                marker = marker[1:] + f.read(1)
+            length = f.read(2)
+            if len(length) < 2:
+                return None
+            if marker[1] in _SOF:
+                body = f.read(5)
+                return (int.from_bytes(body[3:5], "big"), int.from_bytes(body[1:3], "big")) if len(body) == 5 else None
+            f.seek(int.from_bytes(length, "big") - 2, 1)
+
+
+def _check_headers(root: Path, name: str, frames: list[str]) -> list[str]:
+    """What the file headers of a sequence show wrong, before any decoding: id maps that are not
+    16-bit single-channel PNGs, frames of two sizes, id maps of another size than their frames.
+    (A DataLoader worker would find them only at the step that loads them.)"""
+    problems, size = [], None
+    for stem in frames:
+        frame = Path("image") / name / f"{stem}.jpg"
+        id_map = Path("instances") / name / f"{stem}.png"
+        jpeg = _jpeg_size(root / frame)
+        if jpeg is None:
+            problems.append(f"{frame} is not a JPEG file")
+        elif size is None:
+            size, first = jpeg, frame
+        elif jpeg != size:
+            problems.append(f"{frame} is {jpeg[0]}x{jpeg[1]}, {first} {size[0]}x{size[1]} (one size a sequence)")
+        png = _png_header(root / id_map)
+        if png is None:
+            problems.append(f"{id_map} is not a PNG file")
+        elif png[2:] != (16, 0):
+            problems.append(f"{id_map} is not a 16-bit single-channel id map (bit depth {png[2]}, colour {png[3]})")
+        elif jpeg is not None and png[:2] != jpeg:
+            problems.append(f"{id_map} is {png[0]}x{png[1]}, its frame {jpeg[0]}x{jpeg[1]}")
+        if len(problems) >= 3:
+            break
+    return problems
+
+
 def _read_image(path: Path) -> np.ndarray:
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if bgr is None:
-        raise ValueError(f"{path}: cannot read the frame (missing or not an image)")
+        raise UserError(f"{path}: cannot read the frame (missing or not an image)")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
@@ -227,14 +290,14 @@ def read_track_map(path: Path) -> np.ndarray:
     """An id map as ``[H, W]`` uint16 track ids (0 = background)."""
     ids = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if ids is None:
-        raise ValueError(f"{path}: cannot read the instance id map (missing or not an image)")
+        raise UserError(f"{path}: cannot read the instance id map (missing or not an image)")
     if ids.ndim != 2 or ids.dtype != np.uint16:
-        raise ValueError(f"{path}: expected a single-channel 16-bit PNG id map, got {ids.dtype} {list(ids.shape)}")
+        raise UserError(f"{path}: expected a single-channel 16-bit PNG id map, got {ids.dtype} {list(ids.shape)}")
     objects = np.unique(ids)
     tracks = objects % _TRACK_MODULUS
     objects, tracks = objects[tracks > 0], tracks[tracks > 0]
     if len(np.unique(tracks)) < len(tracks):
-        raise ValueError(f"{path}: one track id under two class ids (object ids {objects.tolist()})")
+        raise UserError(f"{path}: one track id under two class ids (object ids {objects.tolist()})")
     return ids % _TRACK_MODULUS
 
 
@@ -339,7 +402,7 @@ class VISDataset(torch.utils.data.Dataset):
             path = self.root / "instances" / seq.name / f"{stem}.png"
             tracks.append(read_track_map(path))
             if image.shape[:2] != images[0].shape[:2] or tracks[-1].shape != image.shape[:2]:
-                raise ValueError(
+                raise UserError(
                     f"{path}: frames and id maps of one snippet must share a size, got id map {list(tracks[-1].shape)}"
                     f", frame {list(image.shape[:2])}, target frame {list(images[0].shape[:2])}"
                 )
