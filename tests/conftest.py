@@ -8,6 +8,19 @@ sys.path.insert(0, str(Path(__file__).parent))
 import pytest  # noqa: E402
 
 SMALL = (64, 192)  # H, W of the small annotated dataset the insta_dm tests train on
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def synth(request, tmp_path_factory) -> Path:
+    """The test module's ``vis-annotate synth`` folder, made from its ``SYNTH`` settings (the
+    keyword arguments of :func:`vis_annotate.synth.generate`: preset, sequences, frames, height,
+    width, seed): each module picks the scenes its tests need, and the folder is made once for it."""
+    from vis_annotate.synth import generate
+
+    root = tmp_path_factory.mktemp("synth")
+    generate(root, **request.module.SYNTH)
+    return root
 
 
 @pytest.fixture(scope="session")

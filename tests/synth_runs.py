@@ -24,3 +24,13 @@ def synth_run_args(synth: Path, out: Path) -> list[str]:
         "--detections",
         str(synth / "detections.json"),
     ]
+
+
+def dataset_files(out: Path) -> dict[str, bytes]:
+    """Every file of a dataset that its inputs and configuration decide, by path under ``out``: not
+    the records of times and hosts (``manifest.json`` and ``done.json`` anywhere, ``.state/run*``)."""
+    return {
+        path.relative_to(out).as_posix(): path.read_bytes()
+        for path in sorted(out.rglob("*"))
+        if path.is_file() and path.name not in ("manifest.json", "done.json") and not path.name.startswith("run")
+    }

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import ast
 from pathlib import Path
+from conftest import REPO as ROOT
 
 import vis_annotate
 
-ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("vis_annotate", "insta_dm")
 
 

@@ -25,7 +25,6 @@ from vis_annotate.sources import CameraSpec, FolderSource, build_source, read_ca
 from vis_annotate.sources.cityscapes import read_camera_json
 from vis_annotate.sources.image_file import read_image
 from vis_annotate.sources.kitti import rectified_intrinsics
-from vis_annotate.synth import generate
 from vis_annotate.writers.mots import write_mots
 from vis_annotate.writers.split import read_split
 
@@ -33,11 +32,7 @@ H, W = 48, 128
 DATASET_FILES = ("youtube_vis.json", "train.txt", "val.txt", "manifest.json")
 
 
-@pytest.fixture(scope="module")
-def synth(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("synth")
-    generate(root, preset="clean", sequences=2, frames=5, height=H, width=W, seed=1)
-    return root
+SYNTH = dict(preset="clean", sequences=2, frames=5, height=H, width=W, seed=1)  # conftest.synth
 
 
 @pytest.fixture

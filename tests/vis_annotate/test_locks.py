@@ -23,7 +23,6 @@ from vis_annotate.cli import main
 from vis_annotate.lock import LockedError, LockHolder, _process_start, acquire, wait_for
 from vis_annotate.plan import SEQUENCE_LOCK, STATE, build_plan
 from vis_annotate.runner import run
-from vis_annotate.synth import generate
 
 
 @pytest.fixture
@@ -139,11 +138,7 @@ def test_without_hard_links_the_lock_is_created_exclusively(tmp_path, monkeypatc
 # -- runs sharing an output folder ----------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def synth(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("synth")
-    generate(root, preset="clean", sequences=3, frames=5, height=48, width=128, seed=2)
-    return root
+SYNTH = dict(preset="clean", sequences=3, frames=5, height=48, width=128, seed=2)  # conftest.synth
 
 
 @pytest.mark.parametrize("jobs", [1, 2])

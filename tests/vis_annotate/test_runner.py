@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from official_loader import associate_like_official, load_scene_like_official
-from synth_runs import synth_config as config
+from synth_runs import dataset_files, synth_config as config
 
 from vis_annotate.annotate import BackgroundWriter, StageTimer
 from vis_annotate.classes import DEFAULT_CLASS_MAP
@@ -29,22 +29,9 @@ from vis_annotate.writers.mots import read_mots
 FRAMES, H, W = 10, 128, 416
 
 
-@pytest.fixture(scope="module")
-def synth(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("synth")
-    generate(root, preset="clean", sequences=3, frames=FRAMES, height=H, width=W, seed=3)
-    return root
+SYNTH = dict(preset="clean", sequences=3, frames=FRAMES, height=H, width=W, seed=3)  # conftest.synth
 
 
-def dataset_files(out: Path) -> dict[str, bytes]:
-    """Every file of a dataset that its inputs and configuration decide (not the run records, the
-    manifest or done.json, which hold times, hosts and dates)."""
-    files = {}
-    for path in sorted(out.rglob("*")):
-        rel = path.relative_to(out).as_posix()
-        if path.is_file() and rel != "manifest.json" and path.name != "done.json" and not path.name.startswith("run"):
-            files[rel] = path.read_bytes()
-    return files
 
 
 @pytest.fixture(scope="module")

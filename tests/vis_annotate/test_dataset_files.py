@@ -20,17 +20,12 @@ from vis_annotate.lock import LockedError
 from vis_annotate.merge import DATASET_FILES, merge
 from vis_annotate.plan import STATE, build_plan
 from vis_annotate.runner import run
-from vis_annotate.synth import generate
 from vis_annotate.writers.atomic import OutputError
 
 NAMES = ["seq0000", "seq0001", "seq0002"]
 
 
-@pytest.fixture(scope="module")
-def synth(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("synth")
-    generate(root, preset="clean", sequences=3, frames=5, height=48, width=128, seed=4)
-    return root
+SYNTH = dict(preset="clean", sequences=3, frames=5, height=48, width=128, seed=4)  # conftest.synth
 
 
 @pytest.fixture(scope="module")

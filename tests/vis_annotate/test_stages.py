@@ -13,7 +13,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 from model_weights import save_maskrcnn, save_raft_small
-from synth_runs import synth_config as config
+from synth_runs import dataset_files, synth_config as config
 
 from vis_annotate import annotate, runner
 from vis_annotate.cli import main
@@ -25,20 +25,9 @@ from vis_annotate.synth import generate
 FRAMES, H, W = 7, 128, 416
 
 
-@pytest.fixture(scope="module")
-def synth(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("synth")
-    generate(root, preset="noisy", sequences=2, frames=FRAMES, height=H, width=W, seed=4)
-    return root
+SYNTH = dict(preset="noisy", sequences=2, frames=FRAMES, height=H, width=W, seed=4)  # conftest.synth
 
 
-def dataset_files(out: Path) -> dict[str, bytes]:
-    """The files a run's inputs and configuration decide (not its records, which hold times and hosts)."""
-    return {
-        p.relative_to(out).as_posix(): p.read_bytes()
-        for p in sorted(out.rglob("*"))
-        if p.is_file() and p.name != "manifest.json" and p.name != "done.json" and not p.name.startswith("run")
-    }
 
 
 def as_models(patch: pytest.MonkeyPatch) -> None:

@@ -12,22 +12,17 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from synth_runs import synth_config as config
+from synth_runs import dataset_files, synth_config as config
 from synth_runs import synth_run_args
 
 import vis_annotate.writers.atomic as atomic
 from vis_annotate.cli import main
 from vis_annotate.plan import STATE, build_plan
 from vis_annotate.runner import run
-from vis_annotate.synth import generate
 from vis_annotate.writers.atomic import OutputError, write_bytes
 
 
-@pytest.fixture(scope="module")
-def synth(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("synth")
-    generate(root, preset="clean", sequences=2, frames=6, height=64, width=160, seed=6)
-    return root
+SYNTH = dict(preset="clean", sequences=2, frames=6, height=64, width=160, seed=6)  # conftest.synth
 
 
 @pytest.fixture(scope="module")
@@ -41,13 +36,6 @@ def cli_run(synth: Path, out: Path, *options: str):
     return CliRunner().invoke(main, [*synth_run_args(synth, out), *options])
 
 
-def dataset_files(out: Path) -> dict[str, bytes]:
-    """The files the inputs and the configuration decide (not the records of times and hosts)."""
-    return {
-        path.relative_to(out).as_posix(): path.read_bytes()
-        for path in sorted(out.rglob("*"))
-        if path.is_file() and path.name not in ("manifest.json", "done.json") and not path.name.startswith("run")
-    }
 
 
 def assert_nothing_claimed(out: Path) -> None:

@@ -4,14 +4,12 @@ MOTS writer, used by every reader of the id maps."""
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import REPO as ROOT
 
 from vis_annotate.writers.mots import OBJECT_ID_BASE, object_id, split_object_id
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_the_id_is_kitti_mots_class_times_1000_plus_track():

@@ -21,7 +21,6 @@ import pytest
 from vis_annotate.config import resolve_config
 from vis_annotate.plan import STATE, build_plan
 from vis_annotate.runner import run
-from vis_annotate.synth import generate
 
 SLOW_WRITES = """
 import os, time
@@ -33,10 +32,12 @@ os.replace = _slow_replace
 """
 
 
+SYNTH = dict(preset="clean", sequences=4, frames=8, height=48, width=128, seed=8)  # conftest.synth
+
+
 @pytest.fixture(scope="module")
-def synth(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("synth")
-    generate(root, preset="clean", sequences=4, frames=8, height=48, width=128, seed=8)
+def synth(synth: Path) -> Path:
+    root = synth
     (root / "slow").mkdir()
     (root / "slow" / "sitecustomize.py").write_text(SLOW_WRITES)
     return root
