@@ -1,41 +1,53 @@
 """The paper's ablation on synthetic driving scenes with true depth: does forward projection of
-instances help depth on moving objects?
+instances help depth on moving objects? Over several seeds, beside a constant depth map.
 
-Three models trained on the same annotated scenes with the same steps and seed:
+Three models trained on the same annotated scenes with the same steps, per seed:
 
 (a) no instance knowledge (``--no-instances``: the whole image is background),
 (b) instances, objects inverse-warped (``--object-warp inverse``),
 (c) instances, objects forward-projected (the full method),
 
-then evaluated on held-out scenes (other seeds) against their true depth: abs_rel over all pixels,
-the background and the objects (the held-out scenes' instances as vis-annotate annotated them),
-by the standard protocol (per-image median scaling, depth capped at 80 m).
+then evaluated on held-out scenes (other synth seeds) against their true depth: abs_rel, sq_rel,
+rmse and delta<1.25 over all pixels, the background and the objects (the held-out scenes'
+instances as vis-annotate annotated them), by the standard protocol (per-image median scaling,
+depth capped at 80 m), as mean and standard deviation over the seeds. A constant depth map (every
+pixel the same depth, then median-scaled) is scored beside them: a model above it has learnt nothing.
 
-    python bench/ablation.py                         # CPU budget: 64x192, a few hundred steps
-    python bench/ablation.py --size 256x832 --steps 20000 --device cuda
+Side runs (``--side``, first seed only) choose the defaults: (a) and (c) with the authors' masks
+off (``nomask``: ``--no-auto-mask --no-forward-mask``) and with the authors' balance of the terms
+(``authors``: ``--objective authors``). Runs go ``--jobs`` at a time, each with ``--threads``
+torch threads; finished runs and their scores are kept under ``--out`` and reused.
+
+    python bench/ablation.py                         # CPU budget: 64x192, 400 steps, seeds 0,1,2
+    python bench/ablation.py --size 256x832 --steps 20000 --device cuda --jobs 1 --threads 0
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 BIN = Path(sys.executable).parent
 VARIANTS = {
-    "(a) no instances": ["--no-instances"],
-    "(b) instances, inverse warp": ["--object-warp", "inverse"],
-    "(c) instances, forward projection": [],
+    "a": ("(a) no instances", ["--no-instances"]),
+    "b": ("(b) instances, inverse warp", ["--object-warp", "inverse"]),
+    "c": ("(c) instances, forward projection", []),
+}
+SIDE = {
+    "nomask": ("authors' masks off", ["--no-auto-mask", "--no-forward-mask"]),
+    "authors": ("authors' balance", ["--objective", "authors"]),
 }
 #: The paper's Table (KITTI Eigen, DispResNet, with geometric consistency): abs_rel all / bg / obj.
-PAPER = {
-    "(a) no instances": (0.137, 0.124, 0.309),
-    "(b) instances, inverse warp": (0.146, 0.131, 0.362),
-    "(c) instances, forward projection": (0.124, 0.119, 0.178),
-}
+PAPER = {"a": (0.137, 0.124, 0.309), "b": (0.146, 0.131, 0.362), "c": (0.124, 0.119, 0.178)}
+METRICS = ("abs_rel", "sq_rel", "rmse", "a1")
+REGIONS = ("all", "background", "objects")
 
 
 def _run(*args: str) -> str:
@@ -55,6 +67,121 @@ def _scenes(root: Path, preset: str, sequences: int, frames: int, size: tuple[in
     return root
 
 
+def _scores(report: dict) -> dict[str, dict[str, float]]:
+    regions = report["extra"]["regions"]
+    out = {"all": {m: report[m] for m in METRICS}}
+    out.update({r: {m: regions[r][m] for m in METRICS} for r in REGIONS[1:]})
+    return out
+
+
+def _constant_map(test_set: Path, out: Path) -> dict[str, dict[str, float]]:
+    """Scores of a constant depth map (median scaling turns it into the image's median depth)."""
+    scores = out / "constant.json"
+    if not scores.is_file():
+        pred = out / "constant"
+        gt = test_set / "synth" / "gt" / "depth"
+        for path in gt.rglob("*.npy"):
+            target = pred / path.relative_to(gt)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            np.save(target, np.full(np.load(path).shape, 10.0, np.float32))
+        report = json.loads(
+            _run(BIN / "insta-dm", "evaluate", "depth", "--pred", pred, "--gt", gt, "--masks", test_set / "vis", "--json")
+        )
+        scores.write_text(json.dumps(_scores(report)))
+    return json.loads(scores.read_text())
+
+
+def _train_command(args, run_dir: Path, train_set: Path, flags: list[str], seed: int) -> list[str]:
+    height, width = args.height, args.width
+    resume = ["--resume"] if (run_dir / "checkpoints").is_dir() else []
+    return [str(a) for a in (
+        BIN / "insta-dm", "train", "--data", train_set / "vis", "--output", run_dir,
+        "--epochs", args.steps // args.epoch_size, "--epoch-size", args.epoch_size,
+        "--batch-size", args.batch_size, "--height", height, "--width", width, "--lr", args.lr,
+        "--lr-decay-every", max(1, args.steps // args.epoch_size), "--seed", seed, "--threads", args.threads,
+        "--device", args.device, "--log-every", 10, "--val-batches", 0, *resume, *args.base, *flags,
+    )]  # fmt: skip
+
+
+def _evaluate(args, run_dir: Path, test_set: Path) -> dict:
+    checkpoint = run_dir / "checkpoints" / f"step_{args.steps:08d}.pt"
+    return json.loads(_run(
+        BIN / "insta-dm", "evaluate", "depth", "--checkpoint", checkpoint, "--images", test_set / "vis",
+        "--gt", test_set / "synth" / "gt" / "depth", "--device", args.device, "--json",
+    ))  # fmt: skip
+
+
+def _runs(args) -> list[tuple[str, int, list[str]]]:
+    """``(key, seed, flags)`` of every run: the variants on the first seed, the side runs (on it too),
+    then the variants on the other seeds."""
+    first, *others = args.seeds
+    runs = [(v, first, VARIANTS[v][1]) for v in args.variants]
+    runs += [(f"{v}-{side}", first, VARIANTS[v][1] + SIDE[side][1]) for side in args.side for v in ("a", "c")]
+    return runs + [(v, s, VARIANTS[v][1]) for s in others for v in args.variants]
+
+
+def _execute(args, train_set: Path, test_set: Path) -> dict[tuple[str, int], dict]:
+    """Train what is missing (``--jobs`` at a time), then score every run; results cached as JSON."""
+    pending, results = [], {}
+    for key, seed, flags in _runs(args):
+        run_dir = args.out / "runs" / f"{key}_s{seed}"
+        scores = run_dir / "scores.json"
+        if scores.is_file():
+            results[key, seed] = json.loads(scores.read_text())
+        else:
+            pending.append((key, seed, flags, run_dir))
+    active: list[tuple[subprocess.Popen, tuple, float]] = []
+    while pending or active:
+        while pending and len(active) < args.jobs:
+            key, seed, flags, run_dir = job = pending.pop(0)
+            run_dir.mkdir(parents=True, exist_ok=True)
+            log = (run_dir / "train.log").open("a")
+            cmd = _train_command(args, run_dir, train_set, flags, seed)
+            print(f"start {key} seed {seed}: {' '.join(cmd[1:])}", flush=True)
+            final = run_dir / "checkpoints" / f"step_{args.steps:08d}.pt"
+            cmd = ["true"] if final.is_file() else cmd
+            active.append((subprocess.Popen(cmd, stdout=log, stderr=log), job, time.time()))
+        time.sleep(5)
+        for proc, job, t0 in list(active):
+            if proc.poll() is None:
+                continue
+            active.remove((proc, job, t0))
+            key, seed, _, run_dir = job
+            if proc.returncode != 0:
+                print(f"FAILED {key} seed {seed}: see {run_dir / 'train.log'}", flush=True)
+                continue
+            report = _evaluate(args, run_dir, test_set)
+            result = {"scores": _scores(report), "count": report["count"], "seconds": time.time() - t0}
+            (run_dir / "scores.json").write_text(json.dumps(result))
+            results[key, seed] = result
+            print(f"done {key} seed {seed} in {result['seconds']:.0f} s: abs_rel "
+                  + " / ".join(f"{result['scores'][r]['abs_rel']:.3f}" for r in REGIONS), flush=True)  # fmt: skip
+    return results
+
+
+def _cell(values: list[float]) -> str:
+    if not values:
+        return "-"
+    mean = statistics.fmean(values)
+    return f"{mean:.3f} ± {statistics.stdev(values):.3f}" if len(values) > 1 else f"{mean:.3f}"
+
+
+def _table(results: dict[tuple[str, int], dict], constant: dict, keys: list[tuple[str, str]]) -> str:
+    head = "| run | seeds | " + " | ".join(f"{m} {r[:3]}" for m in METRICS for r in ("all", "bg", "obj")) + " |"
+    lines = [head, "|" + "---|" * (2 + 3 * len(METRICS))]
+    for key, name in keys:
+        seeds = sorted(s for k, s in results if k == key)
+        if not seeds:
+            continue
+        cells = [
+            _cell([results[key, s]["scores"][r][m] for s in seeds]) for m in METRICS for r in REGIONS
+        ]
+        lines.append(f"| {name} | {','.join(map(str, seeds))} | " + " | ".join(cells) + " |")
+    cells = [f"{constant[r][m]:.3f}" for m in METRICS for r in REGIONS]
+    lines.append("| constant depth map | - | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("bench/_ablation"), help="work folder (kept for reruns)")
@@ -63,63 +190,42 @@ def main() -> None:
     parser.add_argument("--train-sequences", type=int, default=8)
     parser.add_argument("--test-sequences", type=int, default=3)
     parser.add_argument("--frames", type=int, default=30)
-    parser.add_argument("--steps", type=int, default=600, help="training steps (batches) per model")
+    parser.add_argument("--steps", type=int, default=400, help="training steps (batches) per model")
     parser.add_argument("--epoch-size", type=int, default=100)
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--lr", type=float, default=2e-4)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", default="0,1,2", help="training seeds (comma-separated)")
+    parser.add_argument("--variants", default="a,b,c", help="of a, b, c")
+    parser.add_argument("--side", default="nomask,authors", help="side runs of (a) and (c) on the first seed ('' none)")
+    parser.add_argument("--base", default="", help="extra insta-dm train options for every run (one string)")
+    parser.add_argument("--jobs", type=int, default=2, help="runs trained at once")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per run (insta-dm train --threads)")
     parser.add_argument("--device", default="auto")
     args = parser.parse_args()
-    height, width = (int(x) for x in args.size.split("x"))
+    args.height, args.width = (int(x) for x in args.size.split("x"))
+    args.seeds = [int(s) for s in args.seeds.split(",")]
+    args.variants = [v for v in args.variants.split(",") if v]
+    args.side = [s for s in args.side.split(",") if s]
+    args.base = args.base.split()
     if args.steps % args.epoch_size:
         raise SystemExit("--steps must be a multiple of --epoch-size")
 
     t0 = time.time()
-    train_set = _scenes(args.out / "train", args.preset, args.train_sequences, args.frames, (height, width), 1000)
-    test_set = _scenes(args.out / "test", args.preset, args.test_sequences, args.frames, (height, width), 2000)
+    size = (args.height, args.width)
+    train_set = _scenes(args.out / "train", args.preset, args.train_sequences, args.frames, size, 1000)
+    test_set = _scenes(args.out / "test", args.preset, args.test_sequences, args.frames, size, 2000)
     print(f"scenes ready in {time.time() - t0:.0f} s: {args.train_sequences} training and "
-          f"{args.test_sequences} held-out sequences of {args.frames} frames at {height}x{width}")  # fmt: skip
+          f"{args.test_sequences} held-out sequences of {args.frames} frames at {args.size}", flush=True)  # fmt: skip
+    constant = _constant_map(test_set, args.out)
+    results = _execute(args, train_set, test_set)
 
-    results = {}
-    for name, flags in VARIANTS.items():
-        run_dir = args.out / "runs" / name.split()[0].strip("()")
-        t1 = time.time()
-        final = run_dir / "checkpoints" / f"step_{args.steps:08d}.pt"
-        if not final.is_file():  # not trained yet, or interrupted: resume where it stopped
-            resume = ["--resume"] if (run_dir / "checkpoints").is_dir() else []
-            _run(BIN / "insta-dm", "train", "--data", train_set / "vis", "--output", run_dir,
-                 "--epochs", args.steps // args.epoch_size, "--epoch-size", args.epoch_size,
-                 "--batch-size", args.batch_size, "--height", height, "--width", width, "--lr", args.lr,
-                 "--lr-decay-every", max(1, args.steps // args.epoch_size), "--seed", args.seed,
-                 "--device", args.device, "--log-every", 10, "--val-batches", 0, *resume, *flags)  # fmt: skip
-        checkpoint = final
-        report = json.loads(
-            _run(
-                BIN / "insta-dm",
-                "evaluate",
-                "depth",
-                "--checkpoint",
-                checkpoint,
-                "--images",
-                test_set / "vis",
-                "--gt",
-                test_set / "synth" / "gt" / "depth",
-                "--device",
-                args.device,
-                "--json",
-            )  # fmt: skip
-        )
-        regions = report["extra"]["regions"]
-        results[name] = (report["abs_rel"], regions["background"]["abs_rel"], regions["objects"]["abs_rel"])
-        print(f"{name}: trained and evaluated in {time.time() - t1:.0f} s ({report['count']} images)")
-
-    print(f"\n{'':36} {'abs_rel (synthetic)':^26}   {'abs_rel (paper, KITTI)':^26}")
-    print(f"{'variant':36} {'all':>8} {'bg':>8} {'obj':>8}   {'all':>8} {'bg':>8} {'obj':>8}")
-    for name, ours in results.items():
-        paper = PAPER[name]
-        print(f"{name:36} " + " ".join(f"{v:8.3f}" for v in ours) + "   " + " ".join(f"{v:8.3f}" for v in paper))
-    print(f"\n{args.steps} steps of batch {args.batch_size} at {height}x{width}, seed {args.seed}; "
-          f"total {time.time() - t0:.0f} s")  # fmt: skip
+    keys = [(v, VARIANTS[v][0]) for v in args.variants]
+    keys += [(f"{v}-{s}", f"{VARIANTS[v][0][:3]} {SIDE[s][0]}") for s in args.side for v in ("a", "c")]
+    print(f"\n{args.steps} steps of batch {args.batch_size} at {args.size}, lr {args.lr}, from scratch; "
+          f"mean ± standard deviation over seeds; total {time.time() - t0:.0f} s\n")  # fmt: skip
+    print(_table(results, constant, keys))
+    print("\npaper (KITTI Eigen) abs_rel all / bg / obj: "
+          + "; ".join(f"{VARIANTS[v][0][:3]} {' / '.join(map(str, PAPER[v]))}" for v in args.variants))  # fmt: skip
 
 
 if __name__ == "__main__":

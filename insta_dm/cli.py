@@ -78,7 +78,26 @@ def main(verbose: bool) -> None:
 @click.option("--translation-weight", type=float, default=0.1, show_default=True, help="lambda_t")
 @click.option("--height-weight", type=float, default=0.02, show_default=True, help="lambda_h")
 @click.option("--arch", type=click.Choice(["resnet18", "dispresnet"]), default="resnet18", show_default=True)
-@click.option("--pretrained", help="ResNet-18 ImageNet weights: a state_dict file, or 'imagenet' (torchvision cache)")
+@click.option(
+    "--pretrained",
+    default="auto",
+    show_default=True,
+    help="ResNet-18 ImageNet start: auto (torchvision's cached file when there, else from scratch, said in one "
+    "line), imagenet (the cache, required), a state_dict file, or none",
+)
+@click.option(
+    "--objective",
+    type=click.Choice(["paper", "authors"]),
+    default="paper",
+    show_default=True,
+    help="how the terms are balanced: the paper's text (means, 1 - SSIM, squared smoothness) or the authors' "
+    "code (sums of the four directions' means, (1 - SSIM)/2, L1 smoothness over three frames)",
+)
+@click.option("--auto-mask/--no-auto-mask", default=True, show_default=True, help="the authors' auto-mask")
+@click.option(
+    "--forward-mask/--no-forward-mask", default=True, show_default=True, help="the authors' forward-warp validity mask"
+)
+@click.option("--threads", type=int, default=1, show_default=True, help="torch CPU threads (0: one per core)")
 @click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda, cuda:N")
 @click.option("--amp/--no-amp", default=True, show_default=True, help="mixed precision on CUDA")
 @click.option("--workers", type=int, default=2, show_default=True, help="data-loading processes")
@@ -89,7 +108,7 @@ def main(verbose: bool) -> None:
 @click.option("--val-batches", type=int, default=20, show_default=True, help="val.txt batches after each epoch")
 @click.option("--resume", is_flag=True, help="continue the run in --output from its last checkpoint")
 def train(no_instances, object_warp, upscale, photometric_weight, geometric_weight, smoothness_weight,
-          translation_weight, height_weight, **kw) -> None:  # fmt: skip
+          translation_weight, height_weight, objective, auto_mask, forward_mask, **kw) -> None:  # fmt: skip
     """Train DepthNet, Ego-PoseNet and Obj-PoseNet on a vis-annotate dataset (the paper's method)."""
     from insta_dm.model import LossWeights, ObjectiveConfig
     from insta_dm.train import NonFiniteLoss, TrainConfig
@@ -100,8 +119,9 @@ def train(no_instances, object_warp, upscale, photometric_weight, geometric_weig
             photometric_weight, geometric_weight, smoothness_weight, translation_weight, height_weight
         )
         objective = ObjectiveConfig(
-            weights=weights, instances=not no_instances, object_warp=object_warp, upscale=upscale
-        )
+            weights=weights, instances=not no_instances, object_warp=object_warp, upscale=upscale,
+            balance=objective, auto_mask=auto_mask, forward_mask=forward_mask,
+        )  # fmt: skip
         cfg = TrainConfig(objective=objective, **kw)
         try:
             summary = run_training(cfg)

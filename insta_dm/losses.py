@@ -6,8 +6,9 @@
   weighted by ``V = (1 - D_diff) * M_hat`` into ``L_p`` with :func:`masked_mean`.
 * :func:`depth_inconsistency`: ``D_diff = |D_hat - D_sc| / (D_hat + D_sc)``, into ``L_g`` (weighted by ``M_hat``).
 * :func:`edge_aware_smoothness`: ``L_s``, squared as the paper writes it.
-* :func:`translation_prior_loss`: ``L_t``, the norm difference plus a cosine term against the mean 3D
-  shift of the object's points (:func:`translation_prior`).
+* :func:`translation_prior_loss`: ``L_t``, the norm difference plus a cosine term between the
+  displacement the predicted motion gives the object's centroid (:func:`object_displacement`) and
+  the mean 3D shift of the object's points (:func:`translation_prior`).
 * :func:`height_prior_loss`: ``L_h``, an object's mean depth against ``f_y p_h / h``, over the image's
   detached mean depth.
 
@@ -33,6 +34,8 @@ __all__ = [
     "depth_inconsistency",
     "masked_mean",
     "mask_mean_point",
+    "moved_source_centroid",
+    "object_displacement",
     "translation_prior",
     "translation_prior_loss",
     "mask_pixel_height",
@@ -96,25 +99,39 @@ def edge_aware_smoothness(depth: Tensor, image: Tensor, *, squared: bool = True,
     return loss
 
 
-def photometric_error(target: Tensor, synthesized: Tensor, *, gamma: float = 0.85) -> Tensor:
+def photometric_error(
+    target: Tensor, synthesized: Tensor, *, gamma: float = 0.85, valid: Tensor | None = None, halve_ssim: bool = False
+) -> Tensor:
     """Per-pixel photometric error ``(1 - gamma) |I - I_hat|_1 + gamma (1 - SSIM(I, I_hat))``.
 
-    Both terms are averaged over channels. ``1 - SSIM`` is in ``[0, 2]`` as the paper writes it (the
-    official code halves and clamps it).
+    Both terms are averaged over channels. ``1 - SSIM`` is in ``[0, 2]`` as the paper writes it;
+    ``halve_ssim`` takes ``clamp((1 - SSIM) / 2, 0, 1)`` as the authors' code (and monodepth2) do.
+
+    With ``valid``, the pixels the synthesis left empty (holes, pixels that left the view) are
+    filled from the target (without gradient) before the SSIM, so a 3x3 window next to a hole
+    compares what was synthesised, not a jump to 0; their own error is then 0, and the caller
+    leaves them out of the mean anyway.
 
     Args:
         target: ``[B, C, H, W]`` the real view, values in [0, 1].
         synthesized: ``[B, C, H, W]`` the view synthesised from a neighbour.
         gamma: the SSIM share, 0.85 in the paper.
+        valid: ``[B, 1, H, W]`` where ``synthesized`` holds a reconstruction (None: everywhere).
+        halve_ssim: the authors' ``(1 - SSIM) / 2``.
 
     Returns:
         ``[B, 1, H, W]`` error map.
     """
     dims = check_shape(target, "B C H W", "target")
     check_shape(synthesized, "B C H W", "synthesized", dims)
+    if valid is not None:
+        check_shape(valid, "B 1 H W", "valid", dims)
+        synthesized = torch.where(valid > 0, synthesized, target.detach())
     l1 = (target - synthesized).abs().mean(1, keepdim=True)
-    structure = (1 - ssim(target, synthesized)).mean(1, keepdim=True)
-    return (1 - gamma) * l1 + gamma * structure
+    dissimilarity = 1 - ssim(target, synthesized)
+    if halve_ssim:
+        dissimilarity = (dissimilarity / 2).clamp(0, 1)
+    return (1 - gamma) * l1 + gamma * dissimilarity.mean(1, keepdim=True)
 
 
 def depth_inconsistency(projected: Tensor, computed: Tensor) -> Tensor:
@@ -172,15 +189,57 @@ def mask_mean_point(depth: Tensor, masks: Tensor, K: Tensor) -> tuple[Tensor, Te
     return total / count.clamp(min=1)[..., None], count > 0
 
 
+def moved_source_centroid(
+    src_depth: Tensor, src_masks: Tensor, T_d_s: Tensor, K: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Each object's mean source point moved into the destination camera by ego-motion: where the
+    object was at the source's time, in destination-camera coordinates (the intermediate frame).
+
+    Forward projection moves every source point by ``T_d_s``; the mean of the moved points is the
+    moved mean point, so this needs no rasterisation.
+
+    Args:
+        src_depth: ``[B, 1, H, W]`` source depth. src_masks: ``[B, N, H, W]`` its instance masks.
+        T_d_s: ``[B, 4, 4]`` source camera to destination camera (ego-motion).
+        K: ``[B, 3, 3]`` intrinsics.
+
+    Returns:
+        A tuple ``(points [B, N, 3], valid [B, N])``, without gradient.
+    """
+    with torch.no_grad():
+        src_mean, src_ok = mask_mean_point(src_depth, src_masks, K)
+        T = T_d_s.to(src_mean.dtype)
+        moved = src_mean @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]
+    return moved, src_ok
+
+
+def object_displacement(T_d_fw: Tensor, points: Tensor) -> Tensor:
+    """How far an object motion moves the object's own points: ``T_d_fw p - p``.
+
+    This, not the translation column of ``T_d_fw``, is what compares with the translation prior: a
+    rigid motion's translation depends on where the rotation is taken about (a 5 degree yaw about
+    a point 15 m ahead has ``|t| = 1.31`` m and moves that point not at all).
+
+    Args:
+        T_d_fw: ``[C, 4, 4]`` object motions, from the object's place at the source's time to the
+            destination, in destination-camera coordinates.
+        points: ``[C, 3]`` each object's centroid at the source's time (:func:`moved_source_centroid`).
+
+    Returns:
+        ``[C, 3]`` the displacement (gradient to the motion only).
+    """
+    check_shape(T_d_fw, "C 4 4", "T_d_fw")
+    check_shape(points, "C 3", "points")
+    p = points.detach().to(T_d_fw.dtype)
+    return torch.einsum("cij,cj->ci", T_d_fw[:, :3, :3], p) + T_d_fw[:, :3, 3] - p
+
+
 def translation_prior(
     dst_depth: Tensor, dst_masks: Tensor, src_depth: Tensor, src_masks: Tensor, T_d_s: Tensor, K: Tensor
 ) -> tuple[Tensor, Tensor]:
     """The paper's translation prior ``t_p``: each object's mean 3D point in the destination frame minus
-    the mean of its source points forward-projected into the destination camera by ego-motion.
-
-    Forward projection moves every source point by ``T_d_s``; the mean of the moved points is the
-    moved mean point, so the prior needs no rasterisation (the forward-warped frame would only drop
-    the points hidden behind others or between pixels).
+    the mean of its source points forward-projected into the destination camera by ego-motion
+    (:func:`moved_source_centroid`).
 
     Args:
         dst_depth: ``[B, 1, H, W]`` destination depth. dst_masks: ``[B, N, H, W]`` its instance masks.
@@ -194,9 +253,7 @@ def translation_prior(
     """
     with torch.no_grad():
         dst_mean, dst_ok = mask_mean_point(dst_depth, dst_masks, K)
-        src_mean, src_ok = mask_mean_point(src_depth, src_masks, K)
-        T = T_d_s.to(src_mean.dtype)
-        moved = src_mean @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]
+        moved, src_ok = moved_source_centroid(src_depth, src_masks, T_d_s, K)
     return dst_mean - moved, dst_ok & src_ok
 
 
@@ -204,7 +261,8 @@ def translation_prior_loss(translation: Tensor, prior: Tensor, valid: Tensor, *,
     """Per instance, ``| ||t|| - ||t_p|| | + (1 - cos(t, t_p))``: the paper's ``L_t`` before the sum over k.
 
     Args:
-        translation: ``[..., 3]`` object translations from Obj-PoseNet.
+        translation: ``[..., 3]`` each object's predicted displacement (:func:`object_displacement`;
+            for a pure translation, its translation).
         prior: ``[..., 3]`` the translation priors (:func:`translation_prior`).
         valid: ``[...]`` bool, the instances that have a prior.
         eps: norms below this make the cosine term 0 (no motion has no direction).

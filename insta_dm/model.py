@@ -19,6 +19,8 @@ from insta_dm.losses import (
     edge_aware_smoothness,
     height_prior_loss,
     masked_mean,
+    moved_source_centroid,
+    object_displacement,
     photometric_error,
     translation_prior,
     translation_prior_loss,
@@ -26,7 +28,9 @@ from insta_dm.losses import (
 from insta_dm.shapes import check_shape
 from insta_dm.synthesis import (
     OBJECT_WARPS,
+    ForwardProjection,
     InstancePixels,
+    Synthesis,
     background_mask,
     compose,
     forward_project,
@@ -34,10 +38,14 @@ from insta_dm.synthesis import (
     synthesize_instances,
 )
 
-__all__ = ["LossWeights", "ObjectiveConfig", "StepOutput", "InstaDM", "TERMS"]
+__all__ = ["LossWeights", "ObjectiveConfig", "StepOutput", "InstaDM", "TERMS", "BALANCES"]
 
 #: The loss terms, in the order the paper lists them.
 TERMS = ("photometric", "geometric", "smoothness", "translation", "height")
+
+#: How the terms are reduced (:class:`ObjectiveConfig`): as the paper writes them, or as the
+#: authors' released code (on which the paper's loss weights were tuned) computes them.
+BALANCES = ("paper", "authors")
 
 
 @dataclass(frozen=True)
@@ -70,6 +78,17 @@ class ObjectiveConfig:
         upscale: forward projection's depth pre-upsampling factor alpha.
         gamma: SSIM share of the photometric error.
         height_prior: initial ``p_h`` in the network's depth unit (0.02, the official code's).
+        balance: ``"paper"``: ``L_p`` and ``L_g`` the masked means over the four directed views,
+            ``1 - SSIM``, squared smoothness (the paper's text); ``"authors"``: the released code's
+            reduction, ``L_p`` and ``L_g`` the sums of the four directed views' means,
+            ``(1 - SSIM) / 2``, L1 smoothness summed over the three frames (``L_t`` and ``L_h``
+            are the same in both).
+        auto_mask: the authors' auto-mask (their ``--with-auto-mask``): a pixel counts only where
+            the synthesised view matches the target better (mean L1) than the unwarped source does,
+            which drops what moves with the camera and textureless regions.
+        forward_mask: the authors' forward-warp validity mask: a pixel counts only where the
+            source, forward-projected by ego-motion, reaches it (drops disocclusions and pixels
+            entering the view).
     """
 
     weights: LossWeights = field(default_factory=LossWeights)
@@ -78,10 +97,15 @@ class ObjectiveConfig:
     upscale: int = 2
     gamma: float = 0.85
     height_prior: float = 0.02
+    balance: str = "paper"
+    auto_mask: bool = True
+    forward_mask: bool = True
 
     def __post_init__(self) -> None:
         if self.object_warp not in OBJECT_WARPS:
             raise ValueError(f"object_warp: expected one of {OBJECT_WARPS}, got {self.object_warp!r}")
+        if self.balance not in BALANCES:
+            raise ValueError(f"objective: expected one of {BALANCES}, got {self.balance!r}")
         if not 0 <= self.gamma <= 1:
             raise ValueError(f"gamma: expected a value in [0, 1], got {self.gamma}")
 
@@ -195,17 +219,25 @@ class InstaDM(nn.Module):
             T_d_s = pose_vec_to_mat(self.ego_pose_net(v["src"] * bg, v["dst"] * bg).float())
         T_s_d = invert_pose(T_d_s)
         src_depth, dst_depth = depth[v["src_index"]], depth[v["dst_index"]]
+        need_fw = cfg.forward_mask or (cfg.instances and cfg.object_warp == "forward")
+        fw = forward_project(v["src"], v["src_masks"], src_depth, T_d_s, v["K"], upscale=cfg.upscale) if need_fw else None
 
         background = synthesize_background(v["src"], src_depth, dst_depth, T_s_d, v["K"], bg)
-        instances, owner, translation = self._instances(v, src_depth, dst_depth, T_d_s, T_s_d, autocast)
+        instances, owner, translation = self._instances(v, src_depth, dst_depth, T_d_s, T_s_d, fw, autocast)
         view = compose(background, instances)
+        mask = self._loss_mask(view, v, fw)
 
         w = cfg.weights
-        weight = (1 - view.inconsistency) * view.mask
+        authors = cfg.balance == "authors"
+        error = photometric_error(v["dst"], view.image, gamma=cfg.gamma, valid=view.mask, halve_ssim=authors)
+        weight = (1 - view.inconsistency) * mask
+        reduce = _sum_of_view_means if authors else masked_mean
+        smoothness = edge_aware_smoothness(depth, frames, squared=not authors)
         terms = {
-            "photometric": masked_mean(photometric_error(v["dst"], view.image, gamma=cfg.gamma), weight, view.mask),
-            "geometric": masked_mean(view.inconsistency, view.mask),
-            "smoothness": edge_aware_smoothness(depth, frames),
+            "photometric": reduce(error, weight, mask),
+            "geometric": reduce(view.inconsistency, mask),
+            # The authors sum the three frames' means: the frames are equal blocks of the batch.
+            "smoothness": 3 * smoothness if authors else smoothness,
             "translation": translation,
             "height": depth.new_zeros(()),
         }
@@ -214,14 +246,14 @@ class InstaDM(nn.Module):
             terms["height"] = height_prior_loss(dst_depth, v["dst_masks"], fy, self.height_prior)
         loss = sum(getattr(w, name) * terms[name] for name in TERMS)
         diagnostics = {
-            "valid_fraction": view.mask.mean(),
+            "valid_fraction": mask.mean(),
             "instances": torch.as_tensor(float(owner.numel()) / n_views),
             "height_prior": self.height_prior,
         }
         visuals = {
             "depth": depth[:B],
             "synthesized": view.image[:B],
-            "valid": view.mask[:B],
+            "valid": mask[:B],
             "masks": batch["tgt_masks"][:, 0],
         }
         return StepOutput(
@@ -230,6 +262,19 @@ class InstaDM(nn.Module):
             visuals={k: t.detach() for k, t in visuals.items()},
         )
 
+    def _loss_mask(self, view: Synthesis, v: dict[str, Tensor], fw: ForwardProjection | None) -> Tensor:
+        """``[V, 1, H, W]`` the pixels the photometric and geometric terms count: the composed view's
+        valid mask, times the authors' auto-mask and forward-warp validity where they are on."""
+        mask = view.mask
+        with torch.no_grad():
+            if self.config.auto_mask:
+                warped = (v["dst"] - view.image).abs().mean(1, keepdim=True)
+                identity = (v["dst"] - v["src"]).abs().mean(1, keepdim=True)
+                mask = mask * (warped < identity).to(mask.dtype)
+            if self.config.forward_mask and fw is not None:
+                mask = mask * fw.valid.to(mask.dtype)
+        return mask
+
     def _instances(
         self,
         v: dict[str, Tensor],
@@ -237,6 +282,7 @@ class InstaDM(nn.Module):
         dst_depth: Tensor,
         T_d_s: Tensor,
         T_s_d: Tensor,
+        fw: ForwardProjection | None,
         autocast: bool,
     ) -> tuple[InstancePixels, Tensor, Tensor]:
         """Obj-PoseNet on every instance present in a view, the instances' synthesis and ``L_t``.
@@ -255,7 +301,7 @@ class InstaDM(nn.Module):
             # The paper: Obj-PoseNet sees the instance forward-projected by ego-motion (the source's
             # geometry) and the destination's instance; the intermediate view is then inverse-warped
             # with the destination depth and the object's motion.
-            fw = forward_project(v["src"], v["src_masks"], src_depth, T_d_s, K, upscale=cfg.upscale)
+            assert fw is not None
             owner, slot = (in_dst & (fw.masks.amax((2, 3)) > 0)).nonzero(as_tuple=True)
             if owner.numel() == 0:
                 return empty
@@ -287,13 +333,21 @@ class InstaDM(nn.Module):
                 K=K,
                 owner=owner,
                 T_motion=compose_poses(T_s_d[owner], invert_pose(T_d_fw)),
+                # Only where the object's motion lands on the object in the source: the rest of its
+                # destination mask (what the source did not see of it) is a hole, not another surface.
+                source_masks=v["src_masks"][owner, slot, None],
                 dst_masks=dst_mask,
             )
 
         # Per view and slot (cheap reductions), then the present instances.
         prior, known = translation_prior(dst_depth, v["dst_masks"], src_depth, v["src_masks"], T_d_s, K)
+        # The prior is a displacement of the object's points, so L_t compares it with the displacement
+        # the predicted motion gives them (their centroid at the source's time, moved), not with the
+        # pose's translation column, which a rotation about a point ahead makes large for no motion.
+        centroid, _ = moved_source_centroid(src_depth, v["src_masks"], T_d_s, K)
+        displacement = object_displacement(T_d_fw, centroid[owner, slot])
         # L_t: summed over the instances of a view, averaged over views.
-        per_instance = translation_prior_loss(T_d_fw[:, :3, 3], prior[owner, slot], known[owner, slot])
+        per_instance = translation_prior_loss(displacement, prior[owner, slot], known[owner, slot])
         return instances, owner, per_instance.sum() / n_views
 
     def _object_motion(
@@ -304,3 +358,12 @@ class InstaDM(nn.Module):
         target = v["dst"][owner] * v["dst_masks"][owner, slot, None]
         with torch.autocast("cuda", enabled=autocast):
             return pose_vec_to_mat(self.obj_pose_net(moved, target).float())
+
+
+def _sum_of_view_means(value: Tensor, weight: Tensor, normalizer: Tensor | None = None) -> Tensor:
+    """The authors' reduction: the masked mean of each of the four directed views (blocks of ``V / 4``
+    rows, see :func:`_views`), summed."""
+    normalizer = weight if normalizer is None else normalizer
+    return sum(
+        masked_mean(a, b, c) for a, b, c in zip(value.chunk(4), weight.chunk(4), normalizer.chunk(4))
+    )

@@ -12,7 +12,8 @@ the view being reconstructed), with matched instance masks ``M_s^k``, ``M_d^k``:
    6-DoF motion (:func:`synthesize_instances`; ``object_warp="inverse"`` instead warps it straight from
    the source with ego-motion and object motion chained, the ablation's "inverse" row);
 5. the composed view ``I_hat = I^iw,0 + sum_k I^fw->iw,k``, its valid mask ``M_hat = M^0 + sum_k M^k`` and
-   the depth inconsistency ``D_diff = D_diff^0 + sum_k D_diff^k`` (:func:`compose`).
+   the depth inconsistency ``D_diff = D_diff^0 + sum_k D_diff^k`` (:func:`compose`), with one owner
+   per pixel: where regions overlap the nearest surface wins, as a z-buffer would.
 
 Poses name their direction: ``T_d_s`` maps source-camera points into the destination camera. An
 object motion ``T_fw_d`` maps an object's points in the destination camera to where they were at the
@@ -23,7 +24,11 @@ Departures from the paper's letter, each for a reason: the background mask is al
 inverse warp's validity (pixels that leave the view or have no depth cannot be compared); an
 instance's warped image is the intermediate view (not the masked one) sampled and then multiplied by
 its re-binarised warped mask, which avoids darkened edges from bilinear mixing with the zeros outside
-the mask; ``M_hat`` and ``D_diff`` are clipped to [0, 1] where instances overlap.
+the mask; the paper's sums are taken with one owner per pixel (:func:`compose`): summed, two regions
+on one pixel give about twice the image, and at the true geometry that alone was 16% of ``L_p``.
+Pixels that no region reconstructs (holes: a mask's pixels that no warped instance reaches, pixels
+leaving the view) are 0 in ``I_hat`` and ``M_hat``; the photometric error fills them from the target
+before its SSIM (:func:`insta_dm.losses.photometric_error`), so no 3x3 window reads a hole.
 """
 
 from __future__ import annotations
@@ -117,11 +122,14 @@ class Synthesis:
         image: ``[B, 3, H, W]`` (background) or ``[C, 3, H, W]`` (one row per instance), 0 outside ``mask``.
         mask: ``[B | C, 1, H, W]`` binary: where this region is reconstructed and valid.
         inconsistency: ``[B | C, 1, H, W]`` ``D_diff`` of the region, 0 outside ``mask``.
+        depth: ``[B | C, 1, H, W]`` the depth of the surface each pixel was sampled from (the source
+            side's depth, ``D_hat``), the z-buffer key where regions overlap (None: all equal).
     """
 
     image: Tensor
     mask: Tensor
     inconsistency: Tensor
+    depth: Tensor | None = None
 
 
 def synthesize_background(
@@ -141,7 +149,8 @@ def synthesize_background(
     """
     warped, valid, computed = inverse_warp_with_depth(torch.cat([image, depth], 1), dst_depth, T_s_d, K)
     mask = bg_mask * valid
-    return Synthesis(warped[:, :3] * mask, mask, depth_inconsistency(warped[:, 3:], computed) * mask)
+    sampled = warped[:, 3:]
+    return Synthesis(warped[:, :3] * mask, mask, depth_inconsistency(sampled, computed) * mask, sampled.detach())
 
 
 @dataclass(frozen=True)
@@ -157,6 +166,7 @@ class InstancePixels:
         image: ``[P, 3]`` the instance's colour, 0 where ``mask`` is 0.
         mask: ``[P]`` binary: whether the instance reconstructs the pixel.
         inconsistency: ``[P]`` ``D_diff`` of the instance, 0 where ``mask`` is 0.
+        depth: ``[P]`` the depth of the surface sampled (``D_hat``), the z-buffer key (None: all equal).
     """
 
     view: Tensor
@@ -164,12 +174,14 @@ class InstancePixels:
     image: Tensor
     mask: Tensor
     inconsistency: Tensor
+    depth: Tensor | None = None
 
     @staticmethod
     def none(like: Tensor) -> InstancePixels:
         """No pixel (no instance), in ``like``'s dtype and on its device."""
         index = torch.zeros(0, dtype=torch.long, device=like.device)
-        return InstancePixels(index, index, like.new_zeros(0, 3), like.new_zeros(0), like.new_zeros(0))
+        empty = like.new_zeros(0)
+        return InstancePixels(index, index, like.new_zeros(0, 3), empty, empty, empty)
 
 
 def synthesize_instances(
@@ -228,27 +240,66 @@ def synthesize_instances(
     )
     as_map = (warped[:, 3].view(1, 1, 1, -1), computed.view(1, 1, 1, -1))  # [P] as a [1, 1, 1, P] map
     inconsistency = depth_inconsistency(*as_map).view(-1) * valid
-    return InstancePixels(owner[rows], pixels, warped[:, :3], valid, inconsistency)
+    return InstancePixels(owner[rows], pixels, warped[:, :3], valid, inconsistency, warped[:, 3].detach())
+
+
+def _owners(background: Synthesis, instances: InstancePixels) -> tuple[Tensor, Tensor]:
+    """Which candidate reconstructs each pixel: the nearest surface (smallest sampled depth) among the
+    background and the instances that cover it; ties go to an instance before the background, and to
+    the earlier instance. Returns ``(background_owns [B, 1, H, W], instance_owns [P])``, bool."""
+    B, _, H, W = background.mask.shape
+    n_bg, P = B * H * W, instances.mask.numel()
+    inf = torch.finfo(torch.float32).max
+    with torch.no_grad():
+        bg_key = background.depth if background.depth is not None else torch.zeros_like(background.mask)
+        inst_key = instances.depth if instances.depth is not None else torch.zeros_like(instances.mask)
+        bg_key = torch.where(background.mask.reshape(-1) > 0, bg_key.reshape(-1).float(), inf)
+        inst_key = torch.where(instances.mask > 0, inst_key.float(), inf)
+        where = instances.view * (H * W) + instances.pixel  # [P] flat pixel of each instance point
+        nearest = bg_key.scatter_reduce(0, where, inst_key, reduce="amin", include_self=True)
+        # Candidate ids: instance points 0..P-1, then the background's pixels; the smallest id wins a tie.
+        ids = torch.arange(P + n_bg, device=where.device)
+        inst_wins = (inst_key == nearest[where]) & (instances.mask > 0)
+        bg_wins = (bg_key == nearest) & (background.mask.reshape(-1) > 0)
+        winner = torch.where(bg_wins, ids[P:], P + n_bg)
+        winner = winner.scatter_reduce(0, where, torch.where(inst_wins, ids[:P], P + n_bg), reduce="amin")
+        inst_owns = winner[where] == ids[:P]
+        bg_owns = winner == ids[P:]
+    return bg_owns.view(B, 1, H, W), inst_owns
 
 
 def compose(background: Synthesis, instances: InstancePixels) -> Synthesis:
-    """The full destination view: the background plus every instance, summed per pixel.
+    """The full destination view: the background and every instance, one owner per pixel.
+
+    Where several regions reconstruct a pixel (two warped instances, an instance spilling onto the
+    background) the nearest surface wins, as a z-buffer would: the smallest depth each region
+    sampled from its source (``Synthesis.depth``, ``InstancePixels.depth``; no gradient goes through
+    the choice). Pixels that no region covers stay 0 with mask 0 (holes).
 
     Args:
         background: ``[B, ...]`` the background's synthesis.
         instances: the instances' pixels (there may be none).
 
     Returns:
-        ``[B, ...]``: ``I_hat = I^0 + sum_k I^k``, ``M_hat`` and ``D_diff`` summed the same way and
-        clipped to [0, 1].
+        ``[B, ...]``: ``I_hat``, ``M_hat`` (binary) and ``D_diff``, each pixel from its owner alone;
+        ``depth`` the owner's sampled depth (0 in holes).
     """
     B, _, H, W = background.image.shape
+    bg_owns, inst_owns = _owners(background, instances)
+    keep = inst_owns.to(instances.image.dtype)
     view, pixel = instances.view, instances.pixel
     channel = torch.arange(3, device=view.device)
-    image = background.image.reshape(B, 3, H * W)
-    image = image.index_put((view[:, None], channel, pixel[:, None]), instances.image, accumulate=True).view(B, 3, H, W)
-    mask, inconsistency = (
-        region.reshape(B, H * W).index_put((view, pixel), values, accumulate=True).view(B, 1, H, W)
-        for region, values in ((background.mask, instances.mask), (background.inconsistency, instances.inconsistency))
+    bg_weight = bg_owns.to(background.image.dtype)
+    image = (background.image * bg_weight).reshape(B, 3, H * W)
+    image = image.index_put((view[:, None], channel, pixel[:, None]), instances.image * keep[:, None], accumulate=True)
+    bg_depth = background.depth if background.depth is not None else torch.zeros_like(background.mask)
+    inst_depth = instances.depth if instances.depth is not None else torch.zeros_like(instances.mask)
+    mask, inconsistency, depth = (
+        (region * bg_weight).reshape(B, H * W).index_put((view, pixel), values * keep, accumulate=True).view(B, 1, H, W)
+        for region, values in (
+            (background.mask, instances.mask),
+            (background.inconsistency, instances.inconsistency),
+            (bg_depth.detach(), inst_depth.detach()),
+        )
     )
-    return Synthesis(image, mask.clamp(max=1), inconsistency.clamp(max=1))
+    return Synthesis(image.view(B, 3, H, W), mask, inconsistency, depth)

@@ -47,7 +47,7 @@ from insta_dm.epochs import EpochDraws, epoch_samples, make_loader
 from insta_dm.model import TERMS, InstaDM, LossWeights, ObjectiveConfig
 from insta_dm.run_log import RunLog
 
-__all__ = ["TrainConfig", "NonFiniteLoss", "TrainSummary", "build_model", "train"]
+__all__ = ["TrainConfig", "NonFiniteLoss", "TrainSummary", "build_model", "resolve_init", "train"]
 
 log = logging.getLogger(__name__)
 
@@ -79,8 +79,12 @@ class TrainConfig:
         keep_checkpoints: how many checkpoints to keep (the newest).
         val_batches: validation batches (val.txt, no augmentation) at the end of each epoch (0: none).
         arch: DepthNet architecture (``"resnet18"`` or ``"dispresnet"``).
-        pretrained: ImageNet weights of the ResNet-18 encoder: a local state_dict file, ``"imagenet"``
-            for the torchvision cache, or None for random initialisation.
+        pretrained: ImageNet weights of the ResNet-18 encoder: ``"auto"`` (torchvision's cached
+            ``resnet18-f37072fd.pth`` when it is there, the paper's start; otherwise random weights,
+            said in one line), ``"imagenet"`` (the cache, required), a local state_dict file, or
+            ``"none"``/None for random initialisation. config.json records which (``init``).
+        threads: torch's intra-op CPU threads (0: torch's default, one per core). One thread is
+            the default: on a loaded 2-core machine a step ran 3-5x slower with two (bench/train_step.py).
         objective: how the loss is computed (weights, instances, object warp, forward-warp upscale).
         resume: continue the run in ``output`` from its last checkpoint.
     """
@@ -107,7 +111,8 @@ class TrainConfig:
     keep_checkpoints: int = 3
     val_batches: int = 20
     arch: str = "resnet18"
-    pretrained: str | None = None
+    pretrained: str | None = "auto"
+    threads: int = 1
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
     resume: bool = False
 
@@ -116,7 +121,7 @@ class TrainConfig:
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
-        for name in ("workers", "image_every", "checkpoint_every", "val_batches", "max_instances"):
+        for name in ("threads", "workers", "image_every", "checkpoint_every", "val_batches", "max_instances"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(self, name)}")
         if self.height % 32 or self.width % 32:
@@ -150,11 +155,34 @@ class TrainSummary:
     output: Path
 
 
+def resolve_init(pretrained: str | None, arch: str = "resnet18") -> tuple[str | None, str]:
+    """The encoder's starting weights: ``(weights file or "imagenet" or None, what config.json records)``.
+
+    ``"auto"`` takes torchvision's cached ResNet-18 ImageNet file when it is there and otherwise says,
+    in one warning, that training starts from scratch and where the file would go.
+    """
+    from insta_dm.models import imagenet_weights_file
+
+    if pretrained in (None, "none") or arch != "resnet18":
+        return None, "random"
+    if pretrained == "auto":
+        path = imagenet_weights_file()
+        if path.is_file():
+            return str(path), f"imagenet: {path}"
+        log.warning(
+            "no ImageNet ResNet-18 weights at %s: training starts from scratch (random weights); "
+            "put torchvision's resnet18-f37072fd.pth there for the paper's start", path
+        )
+        return None, "random (no ImageNet weights file)"
+    return pretrained, f"imagenet: {pretrained}"
+
+
 def build_model(cfg: TrainConfig) -> InstaDM:
     """DepthNet, Ego-PoseNet and Obj-PoseNet as the configuration says, around the objective."""
     from insta_dm.models import build_depth_net, build_pose_net
 
-    depth_net = build_depth_net(arch=cfg.arch, pretrained=cfg.pretrained)
+    pretrained, _ = resolve_init(cfg.pretrained, cfg.arch)
+    depth_net = build_depth_net(arch=cfg.arch, pretrained=pretrained)
     return InstaDM(depth_net, build_pose_net(), build_pose_net(), cfg.objective)
 
 
@@ -182,13 +210,15 @@ def _check_finite(step: int, loss: torch.Tensor, terms: dict[str, torch.Tensor],
     raise NonFiniteLoss(f"step {step}: non-finite loss ({', '.join(bad)}); training stopped, {kept}")
 
 
-def _record(cfg: TrainConfig, world: World) -> dict[str, Any]:
+def _record(cfg: TrainConfig, world: World, init: str) -> dict[str, Any]:
     import torchvision
 
     from insta_dm import __version__
 
     return {
         "config": cfg.to_dict(),
+        "init": init,
+        "threads": torch.get_num_threads(),
         "versions": {
             "insta_dm": __version__,
             "python": platform.python_version(),
@@ -241,8 +271,11 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainSummary:
     dataset = VISDataset(
         cfg.data, "train", height=cfg.height, width=cfg.width, max_instances=cfg.max_instances, augment=True
     )
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    pretrained, init = resolve_init(cfg.pretrained, cfg.arch) if state is None else (None, "checkpoint")
     torch.manual_seed(cfg.seed)  # identical initial weights in every process
-    model = build_model(cfg).to(world.device)
+    model = build_model(dataclasses.replace(cfg, pretrained=pretrained or "none")).to(world.device)
     optimizer = _optimizer(model, cfg)
     schedule = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_decay_every, gamma=cfg.lr_decay)
     amp = cfg.amp and world.device.type == "cuda"
@@ -261,7 +294,7 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainSummary:
     trained = distribute(model, world)
     logger = RunLog(run, world.main, step)
     if world.main:
-        (run / "config.json").write_text(json.dumps(_record(cfg, world), indent=2) + "\n")
+        (run / "config.json").write_text(json.dumps(_record(cfg, world, init), indent=2) + "\n")
     val = _val_dataset(cfg)
     draws = EpochDraws()
     loader = make_loader(

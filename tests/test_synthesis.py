@@ -137,22 +137,31 @@ def test_translation_prior_is_the_objects_motion():
     torch.testing.assert_close(prior[0, 0], torch.zeros(3, dtype=torch.float64))
 
 
-def test_compose_adds_instances_to_their_views():
+def test_compose_gives_each_pixel_one_owner_the_nearest():
+    K = torch.tensor([[2.0, 0, 1.5], [0, 2, 1.5], [0, 0, 1]]).repeat(2, 1, 1)
+    bg_mask = torch.zeros(2, 1, 4, 4)
+    bg_mask[1, 0, 1, 2] = 1  # view 1, pixel 6: background too
     bg = synthesize_background(
-        torch.ones(2, 3, 4, 4), torch.ones(2, 1, 4, 4), torch.ones(2, 1, 4, 4),
-        torch.eye(4)[None].repeat(2, 1, 1), torch.tensor([[2.0, 0, 1.5], [0, 2, 1.5], [0, 0, 1]]).repeat(2, 1, 1),
-        torch.zeros(2, 1, 4, 4),
+        torch.ones(2, 3, 4, 4), torch.full((2, 1, 4, 4), 3.0), torch.ones(2, 1, 4, 4), torch.eye(4)[None].repeat(2, 1, 1),
+        K, bg_mask,
     )  # fmt: skip
-    # Two instances on view 1 (pixel 5 in both), one on view 0.
-    view, pixel = torch.tensor([1, 1, 1, 0]), torch.tensor([5, 6, 5, 15])
-    inst = InstancePixels(view, pixel, torch.full((4, 3), 0.5), torch.ones(4), torch.full((4,), 0.6))
+    # View 1: pixel 5 claimed by two instances (the second nearer), pixel 6 by an instance nearer than
+    # the background (3 m); view 0: pixel 15 by one instance, pixel 14 by one behind nothing.
+    view, pixel = torch.tensor([1, 1, 1, 0, 0]), torch.tensor([5, 6, 5, 15, 14])
+    colour = torch.tensor([0.2, 0.5, 0.7, 0.4, 0.9])[:, None].repeat(1, 3)
+    depth = torch.tensor([4.0, 2.0, 1.0, 5.0, 9.0])
+    inst = InstancePixels(view, pixel, colour, torch.ones(5), torch.full((5,), 0.6), depth)
     out = compose(bg, inst)
     expected = torch.zeros(2, 3, 16)
-    expected[1, :, 5], expected[1, :, 6], expected[0, :, 15] = 1.0, 0.5, 0.5
-    torch.testing.assert_close(out.image.flatten(2), expected)
-    assert out.mask.flatten(1).nonzero().tolist() == [[0, 15], [1, 5], [1, 6]]  # clipped where instances overlap
-    assert out.inconsistency.flatten(1)[1, 5] == 1 and out.inconsistency.flatten(1)[1, 6] == 0.6
-    assert compose(bg, InstancePixels.none(bg.image)).image.eq(0).all()
+    expected[1, :, 5], expected[1, :, 6], expected[0, :, 15], expected[0, :, 14] = 0.7, 0.5, 0.4, 0.9
+    torch.testing.assert_close(out.image.flatten(2), expected)  # never a sum: one owner per pixel
+    assert out.mask.flatten(1).nonzero().tolist() == [[0, 14], [0, 15], [1, 5], [1, 6]]
+    assert out.mask.max() == 1 and out.inconsistency.flatten(1)[1, 5] == 0.6
+    torch.testing.assert_close(out.depth.flatten(1)[1, [5, 6]], torch.tensor([1.0, 2.0]))
+    # The background wins where it is nearer.
+    far = InstancePixels(view[1:2], pixel[1:2], colour[1:2], torch.ones(1), torch.zeros(1), torch.tensor([7.0]))
+    assert compose(bg, far).image.flatten(2)[1, 0, 6] == 1.0
+    assert compose(bg, InstancePixels.none(bg.image)).image.flatten(2)[1, :, 6].eq(1).all()
 
 
 def _dense_instances(source, source_depth, source_masks, dst_depth, T_motion, K):
