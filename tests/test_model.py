@@ -37,7 +37,7 @@ def _still(net: torch.nn.Module) -> torch.nn.Module:
 
 
 def test_identical_frames_and_no_motion_cost_nothing():
-    model = _model()
+    model = _model(auto_mask=False)  # the auto-mask would drop every pixel: the unwarped source is as good
     _still(model.ego_pose_net)
     _still(model.obj_pose_net)
     out = model(_batch(same=True))

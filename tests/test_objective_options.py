@@ -1,0 +1,179 @@
+"""Issue 15, items 2-5: the authors' masks, the two balances of the terms, L_t on the object's
+displacement, the encoder's start, and their command-line options."""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from insta_dm.geometry import pose_vec_to_mat
+from insta_dm.losses import edge_aware_smoothness, object_displacement, photometric_error, ssim, translation_prior_loss
+from insta_dm.model import InstaDM, ObjectiveConfig, _sum_of_view_means
+from insta_dm.models import build_depth_net, build_pose_net
+from insta_dm.synthesis import ForwardProjection, Synthesis
+
+H, W = 8, 12
+
+
+def _model(**config) -> InstaDM:
+    torch.manual_seed(0)
+    return InstaDM(build_depth_net(), build_pose_net(), build_pose_net(), ObjectiveConfig(**config))
+
+
+# ---- item 2: the authors' masks ---------------------------------------------------------------
+
+
+def _views():
+    g = torch.Generator().manual_seed(0)
+    dst = torch.rand(1, 3, H, W, generator=g)
+    src = torch.rand(1, 3, H, W, generator=g)
+    src[..., : W // 2] = dst[..., : W // 2]  # the left half moves with the camera: unchanged in the source
+    synthesized = (dst + 0.05).clamp(max=1)  # a good reconstruction everywhere, not an exact one
+    view = Synthesis(synthesized, torch.ones(1, 1, H, W), torch.zeros(1, 1, H, W))
+    return {"dst": dst, "src": src}, view
+
+
+def test_auto_mask_drops_what_the_unwarped_source_explains_better():
+    v, view = _views()
+    mask = _model(auto_mask=True, forward_mask=False)._loss_mask(view, v, None)
+    assert mask[..., : W // 2].sum() == 0  # moving with the camera: the identity wins, dropped
+    assert mask[..., W // 2 :].mean() > 0.9  # elsewhere the synthesis explains the target better
+    assert _model(auto_mask=False, forward_mask=False)._loss_mask(view, v, None).eq(1).all()
+
+
+def test_forward_mask_keeps_only_pixels_the_forward_projection_reached():
+    v, view = _views()
+    valid = torch.ones(1, 1, H, W)
+    valid[..., :2, :] = 0  # entering the view: no source point landed there
+    fw = ForwardProjection(torch.zeros(1, 3, H, W), torch.zeros(1, 0, H, W), torch.ones(1, 1, H, W), valid)
+    mask = _model(auto_mask=False, forward_mask=True)._loss_mask(view, v, fw)
+    torch.testing.assert_close(mask, valid)
+    assert _model(auto_mask=False, forward_mask=False)._loss_mask(view, v, fw).eq(1).all()
+
+
+def test_masks_change_what_the_loss_counts_in_a_training_step():
+    g = torch.Generator().manual_seed(1)
+    B, h, w = 1, 64, 96
+    tgt = torch.rand(B, 3, h, w, generator=g)
+    masks = torch.zeros(B, 2, 1, h, w)
+    masks[:, :, 0, 20:40, 10:40] = 1
+    K = torch.tensor([[60.0, 0, (w - 1) / 2], [0, 60, (h - 1) / 2], [0, 0, 1]]).expand(B, 3, 3).clone()
+    batch = {"tgt": tgt, "refs": torch.rand(B, 2, 3, h, w, generator=g), "K": K, "tgt_masks": masks, "ref_masks": masks}
+    on = _model()(batch).terms["valid_fraction"]
+    off = _model(auto_mask=False, forward_mask=False)(batch).terms["valid_fraction"]
+    assert 0 < on < off
+
+
+# ---- item 3: two balances -------------------------------------------------------------------
+
+
+def test_authors_balance_sums_the_four_directed_means():
+    value = torch.arange(4.0).repeat_interleave(2)[:, None, None, None].expand(8, 1, H, W)  # view blocks 0..3
+    weight = torch.ones(8, 1, H, W)
+    weight[0] = 0  # one view of the first block is empty: its block's mean is its other view's
+    assert float(_sum_of_view_means(value, weight)) == pytest.approx(0 + 1 + 2 + 3)
+
+
+def test_authors_photometric_error_halves_ssim():
+    g = torch.Generator().manual_seed(2)
+    a, b = torch.rand(1, 3, H, W, generator=g), torch.rand(1, 3, H, W, generator=g)
+    l1 = (a - b).abs().mean(1, keepdim=True)
+    dissim = (1 - ssim(a, b)).mean(1, keepdim=True)
+    halved = ((1 - ssim(a, b)) / 2).clamp(0, 1).mean(1, keepdim=True)
+    torch.testing.assert_close(photometric_error(a, b), 0.15 * l1 + 0.85 * dissim)
+    torch.testing.assert_close(photometric_error(a, b, halve_ssim=True), 0.15 * l1 + 0.85 * halved)
+
+
+def test_authors_balance_in_a_step_uses_l1_smoothness_over_three_frames():
+    g = torch.Generator().manual_seed(3)
+    B, h, w = 1, 64, 96
+    batch = {
+        "tgt": torch.rand(B, 3, h, w, generator=g), "refs": torch.rand(B, 2, 3, h, w, generator=g),
+        "K": torch.tensor([[60.0, 0, 47.5], [0, 60, 31.5], [0, 0, 1]])[None], "tgt_masks": torch.zeros(B, 2, 0, h, w),
+        "ref_masks": torch.zeros(B, 2, 0, h, w),
+    }  # fmt: skip
+    paper, authors = _model(instances=False), _model(instances=False, balance="authors")
+    frames = torch.cat([batch["tgt"], batch["refs"][:, 0], batch["refs"][:, 1]])
+    with torch.no_grad():
+        depth = paper.depth_net.depth(frames)
+    torch.testing.assert_close(paper(batch).terms["smoothness"], edge_aware_smoothness(depth, frames))
+    expected = 3 * edge_aware_smoothness(depth, frames, squared=False)
+    torch.testing.assert_close(authors(batch).terms["smoothness"], expected)
+    with pytest.raises(ValueError, match="objective"):
+        ObjectiveConfig(balance="monodepth2")
+
+
+# ---- item 4: L_t on the object's displacement -------------------------------------------------
+
+
+def _rotation_about(point: torch.Tensor, yaw_deg: float) -> torch.Tensor:
+    """``[1, 4, 4]`` a yaw about ``point`` (camera coordinates): ``X -> R (X - c) + c``."""
+    R = pose_vec_to_mat(torch.tensor([[0, 0, 0, 0, math.radians(yaw_deg), 0]], dtype=torch.float64))[0, :3, :3]
+    T = torch.eye(4, dtype=torch.float64)
+    T[:3, :3] = R
+    T[:3, 3] = point - R @ point
+    return T[None]
+
+
+def test_a_rotation_about_the_objects_centroid_costs_nothing():
+    centroid = torch.tensor([0.0, 0.0, 15.0], dtype=torch.float64)
+    T = _rotation_about(centroid, 5.0)
+    assert float(T[0, :3, 3].norm()) == pytest.approx(2 * 15 * math.sin(math.radians(2.5)), abs=1e-9)  # 1.31 m
+    displacement = object_displacement(T, centroid[None])
+    assert displacement.abs().max() < 1e-12
+    still = torch.zeros(1, 3, dtype=torch.float64)  # the prior of an object that did not move
+    valid = torch.ones(1, dtype=torch.bool)
+    assert float(translation_prior_loss(displacement, still, valid)) == 0
+    assert float(translation_prior_loss(T[:, :3, 3], still, valid)) > 1.3  # the pose's translation: penalised
+
+
+def test_displacement_of_a_translation_is_the_translation():
+    T = pose_vec_to_mat(torch.tensor([[0.3, -0.1, 1.2, 0, 0, 0]], dtype=torch.float64))
+    points = torch.tensor([[2.0, 1.0, 9.0]], dtype=torch.float64)
+    torch.testing.assert_close(object_displacement(T, points), T[:, :3, 3])
+
+
+def test_the_prior_loss_trains_the_motion_not_the_centroid():
+    motion = torch.tensor([[0.1, 0.0, 0.2, 0.0, 0.05, 0.0]], dtype=torch.float64, requires_grad=True)
+    points = torch.tensor([[1.0, 0.0, 10.0]], dtype=torch.float64, requires_grad=True)
+    prior = torch.tensor([[0.5, 0.0, 0.5]], dtype=torch.float64)
+    loss = translation_prior_loss(object_displacement(pose_vec_to_mat(motion), points), prior, torch.ones(1, dtype=bool))
+    loss.sum().backward()
+    assert motion.grad.abs().sum() > 0 and points.grad is None
+
+
+# ---- item 5: the encoder's start -------------------------------------------------------------
+
+
+def test_pretrained_auto_takes_the_cached_file_or_says_it_starts_from_scratch(tmp_path, monkeypatch, caplog):
+    from insta_dm.models import imagenet_weights_file
+    from insta_dm.train import resolve_init
+
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path))  # torch.hub.get_dir() follows it
+    path = imagenet_weights_file()
+    assert tmp_path in path.parents
+    with caplog.at_level(logging.WARNING, logger="insta_dm.train"):
+        assert resolve_init("auto") == (None, "random (no ImageNet weights file)")
+    assert [r.getMessage() for r in caplog.records if str(path) in r.getMessage() and "scratch" in r.getMessage()]
+    path.parent.mkdir(parents=True)
+    import torchvision
+
+    torch.save(torchvision.models.resnet18(weights=None).state_dict(), path)
+    assert resolve_init("auto") == (str(path), f"imagenet: {path}")
+    assert build_depth_net(pretrained=resolve_init("auto")[0]) is not None  # the file loads
+    assert resolve_init("none") == (None, "random") and resolve_init(None) == (None, "random")
+    assert resolve_init("auto", arch="dispresnet") == (None, "random")
+
+
+def test_train_command_offers_the_new_options():
+    from insta_dm.cli import main
+
+    result = CliRunner().invoke(main, ["train", "--help"])
+    assert result.exit_code == 0
+    for option in ("--objective", "--auto-mask / --no-auto-mask", "--forward-mask / --no-forward-mask", "--threads"):
+        assert option in result.output
+    assert "paper|authors" in result.output.replace("\n", "")
