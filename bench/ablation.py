@@ -13,12 +13,14 @@ instances as vis-annotate annotated them), by the standard protocol (per-image m
 depth capped at 80 m), as mean and standard deviation over the seeds. A constant depth map (every
 pixel the same depth, then median-scaled) is scored beside them: a model above it has learnt nothing.
 
-Side runs (``--side``, first seed only) choose the defaults: (a) and (c) with the authors' masks
-off (``nomask``: ``--no-auto-mask --no-forward-mask``) and with the authors' balance of the terms
+Side runs (``--side``, one seed) choose the defaults: (a) and (c) with the authors' masks off
+(``nomask``: ``--no-auto-mask --no-forward-mask``) and with the authors' balance of the terms
 (``authors``: ``--objective authors``). Runs go ``--jobs`` at a time, each with ``--threads``
-torch threads; finished runs and their scores are kept under ``--out`` and reused.
+torch threads; finished runs and their scores are kept under ``--out`` and reused. A larger
+``--steps`` on the same ``--out`` continues each run from its last checkpoint (with the learning
+rate its schedule has reached: halved at the end of each run's budget) and scores it again.
 
-    python bench/ablation.py                         # CPU budget: 64x192, 400 steps, seeds 0,1,2
+    python bench/ablation.py --steps 200              # CPU budget: 64x192, seeds 0,1,2, three runs at once
     python bench/ablation.py --size 256x832 --steps 20000 --device cuda --jobs 1 --threads 0
 """
 
@@ -112,12 +114,11 @@ def _evaluate(args, run_dir: Path, test_set: Path) -> dict:
 
 
 def _runs(args) -> list[tuple[str, int, list[str]]]:
-    """``(key, seed, flags)`` of every run: the variants on the first seed, the side runs (on it too),
-    then the variants on the other seeds."""
-    first, *others = args.seeds
-    runs = [(v, first, VARIANTS[v][1]) for v in args.variants]
-    runs += [(f"{v}-{side}", first, VARIANTS[v][1] + SIDE[side][1]) for side in args.side for v in ("a", "c")]
-    return runs + [(v, s, VARIANTS[v][1]) for s in others for v in args.variants]
+    """``(key, seed, flags)`` of every run: the variants on every seed (in ``--seeds`` order), then the
+    side runs on ``--side-seed`` (default: the first seed)."""
+    runs = [(v, s, VARIANTS[v][1]) for s in args.seeds for v in args.variants]
+    seed = args.side_seed if args.side_seed is not None else args.seeds[0]
+    return runs + [(f"{v}-{side}", seed, VARIANTS[v][1] + SIDE[side][1]) for side in args.side for v in args.side_variants]
 
 
 def _execute(args, train_set: Path, test_set: Path) -> dict[tuple[str, int], dict]:
@@ -125,7 +126,7 @@ def _execute(args, train_set: Path, test_set: Path) -> dict[tuple[str, int], dic
     pending, results = [], {}
     for key, seed, flags in _runs(args):
         run_dir = args.out / "runs" / f"{key}_s{seed}"
-        scores = run_dir / "scores.json"
+        scores = run_dir / f"scores_{args.steps}.json"
         if scores.is_file():
             results[key, seed] = json.loads(scores.read_text())
         else:
@@ -152,7 +153,7 @@ def _execute(args, train_set: Path, test_set: Path) -> dict[tuple[str, int], dic
                 continue
             report = _evaluate(args, run_dir, test_set)
             result = {"scores": _scores(report), "count": report["count"], "seconds": time.time() - t0}
-            (run_dir / "scores.json").write_text(json.dumps(result))
+            (run_dir / f"scores_{args.steps}.json").write_text(json.dumps(result))
             results[key, seed] = result
             print(f"done {key} seed {seed} in {result['seconds']:.0f} s: abs_rel "
                   + " / ".join(f"{result['scores'][r]['abs_rel']:.3f}" for r in REGIONS), flush=True)  # fmt: skip
@@ -190,13 +191,15 @@ def main() -> None:
     parser.add_argument("--train-sequences", type=int, default=8)
     parser.add_argument("--test-sequences", type=int, default=3)
     parser.add_argument("--frames", type=int, default=30)
-    parser.add_argument("--steps", type=int, default=400, help="training steps (batches) per model")
+    parser.add_argument("--steps", type=int, default=200, help="training steps (batches) per model")
     parser.add_argument("--epoch-size", type=int, default=100)
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--lr", type=float, default=2e-4)
     parser.add_argument("--seeds", default="0,1,2", help="training seeds (comma-separated)")
     parser.add_argument("--variants", default="a,b,c", help="of a, b, c")
-    parser.add_argument("--side", default="nomask,authors", help="side runs of (a) and (c) on the first seed ('' none)")
+    parser.add_argument("--side", default="nomask,authors", help="side runs of SIDE ('' none)")
+    parser.add_argument("--side-variants", default="a,c", help="the variants the side runs vary")
+    parser.add_argument("--side-seed", type=int, help="seed of the side runs [the first of --seeds]")
     parser.add_argument("--base", default="", help="extra insta-dm train options for every run (one string)")
     parser.add_argument("--jobs", type=int, default=2, help="runs trained at once")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per run (insta-dm train --threads)")
@@ -206,6 +209,7 @@ def main() -> None:
     args.seeds = [int(s) for s in args.seeds.split(",")]
     args.variants = [v for v in args.variants.split(",") if v]
     args.side = [s for s in args.side.split(",") if s]
+    args.side_variants = [v for v in args.side_variants.split(",") if v]
     args.base = args.base.split()
     if args.steps % args.epoch_size:
         raise SystemExit("--steps must be a multiple of --epoch-size")
@@ -220,7 +224,7 @@ def main() -> None:
     results = _execute(args, train_set, test_set)
 
     keys = [(v, VARIANTS[v][0]) for v in args.variants]
-    keys += [(f"{v}-{s}", f"{VARIANTS[v][0][:3]} {SIDE[s][0]}") for s in args.side for v in ("a", "c")]
+    keys += [(f"{v}-{s}", f"{VARIANTS[v][0][:3]} {SIDE[s][0]}") for s in args.side for v in args.side_variants]
     print(f"\n{args.steps} steps of batch {args.batch_size} at {args.size}, lr {args.lr}, from scratch; "
           f"mean ± standard deviation over seeds; total {time.time() - t0:.0f} s\n")  # fmt: skip
     print(_table(results, constant, keys))

@@ -8,6 +8,11 @@ CPU time per step is reported: on a shared machine it moves less with the other 
 
     python bench/train_step.py                      # CPU, 128x416 and 256x832, batch 4
     python bench/train_step.py --device cuda        # on a GPU (peak = torch.cuda.max_memory_allocated)
+    python bench/train_step.py --sizes 64x192 --threads 1,2 --rounds 2   # thread counts side by side
+
+With ``--threads``, each configuration runs at each thread count (``torch.set_num_threads``), the
+counts alternating within each of ``--rounds`` rounds, so that a change in the machine's load hits
+both alike; what ``insta-dm train --threads`` should default to on this machine.
 """
 
 from __future__ import annotations
@@ -54,12 +59,15 @@ def _one(args: argparse.Namespace) -> dict:
     from insta_dm.model import ObjectiveConfig
     from insta_dm.train import TrainConfig, _optimizer, build_model
 
+    if args.threads_one:
+        torch.set_num_threads(args.threads_one)
     torch.manual_seed(0)
     device = torch.device(args.device)
     objective = ObjectiveConfig(instances=not args.no_instances)
     cfg = TrainConfig(
-        data="-", output="-", height=args.height, width=args.width, batch_size=args.batch, objective=objective
-    )
+        data="-", output="-", height=args.height, width=args.width, batch_size=args.batch, objective=objective,
+        pretrained="none",
+    )  # fmt: skip
     model = build_model(cfg).to(device)
     optimizer = _optimizer(model, cfg)
     amp = device.type == "cuda" and not args.no_amp
@@ -89,6 +97,7 @@ def _one(args: argparse.Namespace) -> dict:
         "cpu_seconds": statistics.median(cpu_times),
         "peak_mb": peak_mb,
         "instances": float(out.terms["instances"]),
+        "threads": torch.get_num_threads(),
     }
 
 
@@ -100,7 +109,10 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--no-amp", action="store_true", help="fp32 on CUDA too")
     parser.add_argument("--sizes", default=",".join(f"{h}x{w}" for h, w in SIZES), help="HxW,HxW...")
+    parser.add_argument("--threads", default="", help="torch thread counts to compare, e.g. 1,2 (default: torch's)")
+    parser.add_argument("--rounds", type=int, default=1, help="with --threads: rounds of alternating counts")
     parser.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--threads-one", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--height", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--width", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--no-instances", action="store_true", help=argparse.SUPPRESS)
@@ -114,24 +126,29 @@ def main() -> None:
     device = torch.cuda.get_device_name() if args.device.startswith("cuda") else platform.processor() or "cpu"
     print(f"device: {args.device} ({device}), torch {torch.__version__}, threads {torch.get_num_threads()}")
     print(f"batch {args.batch}, median of {args.steps} steps after {args.warmup} warm-up")
-    print(f"{'size':>9} {'mode':>13} {'s/step':>8} {'peak MB':>8} {'ratio':>6} {'cpu s':>8} {'ratio':>6}")
+    threads = [int(t) for t in args.threads.split(",") if t] or [0]
+    print(f"{'size':>9} {'threads':>7} {'mode':>13} {'s/step':>8} {'peak MB':>8} {'ratio':>6} {'cpu s':>8} {'ratio':>6}")
     for size in args.sizes.split(","):
         height, width = (int(x) for x in size.split("x"))
-        results = {}
-        for mode in ("no-instances", "instances"):
-            cmd = [sys.executable, __file__, "--one", f"--height={height}", f"--width={width}"]
-            cmd += [f"--device={args.device}", f"--batch={args.batch}", f"--steps={args.steps}"]
-            cmd += [f"--warmup={args.warmup}"] + (["--no-instances"] if mode == "no-instances" else [])
-            cmd += ["--no-amp"] if args.no_amp else []
-            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-            results[mode] = json.loads(out.strip().splitlines()[-1])
-        base = results["no-instances"]
-        for mode, r in results.items():
-            wall, cpu = r["seconds"], r["cpu_seconds"]
-            print(
-                f"{size:>9} {mode:>13} {wall:8.3f} {r['peak_mb']:8.0f} {wall / base['seconds']:6.2f}"
-                f" {cpu:8.3f} {cpu / base['cpu_seconds']:6.2f}"
-            )
+        for round_ in range(args.rounds if args.threads else 1):
+            for count in threads if round_ % 2 == 0 else threads[::-1]:
+                results = {}
+                for mode in ("no-instances", "instances"):
+                    cmd = [sys.executable, __file__, "--one", f"--height={height}", f"--width={width}"]
+                    cmd += [f"--device={args.device}", f"--batch={args.batch}", f"--steps={args.steps}"]
+                    cmd += [f"--warmup={args.warmup}", f"--threads-one={count}"]
+                    cmd += ["--no-instances"] if mode == "no-instances" else []
+                    cmd += ["--no-amp"] if args.no_amp else []
+                    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+                    results[mode] = json.loads(out.strip().splitlines()[-1])
+                base = results["no-instances"]
+                for mode, r in results.items():
+                    wall, cpu = r["seconds"], r["cpu_seconds"]
+                    print(
+                        f"{size:>9} {r['threads']:>7} {mode:>13} {wall:8.3f} {r['peak_mb']:8.0f} {wall / base['seconds']:6.2f}"
+                        f" {cpu:8.3f} {cpu / base['cpu_seconds']:6.2f}",
+                        flush=True,
+                    )
 
 
 if __name__ == "__main__":

@@ -78,7 +78,8 @@ class ObjectiveConfig:
         upscale: forward projection's depth pre-upsampling factor alpha.
         gamma: SSIM share of the photometric error.
         height_prior: initial ``p_h`` in the network's depth unit (0.02, the official code's).
-        balance: ``"paper"``: ``L_p`` and ``L_g`` the masked means over the four directed views,
+        balance: ``"paper"`` (default, chosen by the ablation: docs/BENCHMARKS.md) or ``"authors"``.
+            ``"paper"``: ``L_p`` and ``L_g`` the masked means over the four directed views,
             ``1 - SSIM``, squared smoothness (the paper's text); ``"authors"``: the released code's
             reduction, ``L_p`` and ``L_g`` the sums of the four directed views' means,
             ``(1 - SSIM) / 2``, L1 smoothness summed over the three frames (``L_t`` and ``L_h``
