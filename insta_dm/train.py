@@ -52,7 +52,9 @@ __all__ = ["TrainConfig", "NonFiniteLoss", "TrainSummary", "build_model", "resol
 log = logging.getLogger(__name__)
 
 #: Fields that must not change when a run is resumed (they decide what the checkpoint means).
-_FIXED_ON_RESUME = ("height", "width", "batch_size", "epoch_size", "max_instances", "arch", "seed", "objective")
+_FIXED_ON_RESUME = (
+    "height", "width", "batch_size", "epoch_size", "max_instances", "arch", "seed", "objective", "min_depth", "max_depth",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,8 @@ class TrainConfig:
             ``"none"``/None for random initialisation. config.json records which (``init``).
         threads: torch's intra-op CPU threads (0: torch's default, one per core). One thread is
             the default: on a loaded 2-core machine a step ran 3-5x slower with two (bench/train_step.py).
+        min_depth, max_depth: DepthNet's output range, in the unit of the learnt translations (the
+            sigmoid disparity spans ``1 / max_depth .. 1 / min_depth``).
         objective: how the loss is computed (weights, instances, object warp, forward-warp upscale).
         resume: continue the run in ``output`` from its last checkpoint.
     """
@@ -113,6 +117,8 @@ class TrainConfig:
     arch: str = "resnet18"
     pretrained: str | None = "auto"
     threads: int = 1
+    min_depth: float = 0.1
+    max_depth: float = 100.0
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
     resume: bool = False
 
@@ -182,7 +188,7 @@ def build_model(cfg: TrainConfig) -> InstaDM:
     from insta_dm.models import build_depth_net, build_pose_net
 
     pretrained, _ = resolve_init(cfg.pretrained, cfg.arch)
-    depth_net = build_depth_net(arch=cfg.arch, pretrained=pretrained)
+    depth_net = build_depth_net(arch=cfg.arch, pretrained=pretrained, min_depth=cfg.min_depth, max_depth=cfg.max_depth)
     return InstaDM(depth_net, build_pose_net(), build_pose_net(), cfg.objective)
 
 
