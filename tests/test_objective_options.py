@@ -177,3 +177,12 @@ def test_train_command_offers_the_new_options():
     for option in ("--objective", "--auto-mask / --no-auto-mask", "--forward-mask / --no-forward-mask", "--threads"):
         assert option in result.output
     assert "paper|authors" in result.output.replace("\n", "")
+
+
+def test_depth_range_reaches_the_depth_net():
+    from insta_dm.train import TrainConfig, build_model
+
+    cfg = TrainConfig(data="-", output="-", height=64, width=96, min_depth=0.01, max_depth=50.0, pretrained="none")
+    net = build_model(cfg).depth_net
+    assert (net.min_depth, net.max_depth) == (0.01, 50.0)
+    assert TrainConfig.from_dict(cfg.to_dict()).min_depth == 0.01
