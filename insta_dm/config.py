@@ -14,12 +14,13 @@ these fields (:func:`train_options`), those of the objective (:class:`~insta_dm.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from insta_dm.model import InstaDM, LossWeights, ObjectiveConfig
+from insta_dm.model import BALANCES, InstaDM, LossWeights, ObjectiveConfig
 from insta_dm.models import ARCHS
 from insta_dm.synthesis import OBJECT_WARPS
 from vis_annotate.errors import UserError
@@ -33,7 +34,10 @@ __all__ = [
     "train_options",
     "config_from_options",
     "build_model",
+    "resolve_init",
 ]
+
+log = logging.getLogger(__name__)
 
 
 def _setting(
@@ -77,8 +81,14 @@ class TrainConfig:
         keep_checkpoints: how many checkpoints to keep (the newest).
         val_batches: validation batches (val.txt, no augmentation) at the end of each epoch (0: none).
         arch: DepthNet architecture (``"resnet18"`` or ``"dispresnet"``).
-        pretrained: ImageNet weights of the ResNet-18 encoder: a local state_dict file, ``"imagenet"``
-            for the torchvision cache, or None for random initialisation.
+        pretrained: ImageNet weights of the ResNet-18 encoder: ``"auto"`` (torchvision's cached
+            ``resnet18-f37072fd.pth`` when it is there, the paper's start; otherwise random weights,
+            said in one line), ``"imagenet"`` (the cache, required), a local state_dict file, or
+            ``"none"``/None for random initialisation. config.json records which (``init``).
+        threads: torch's intra-op CPU threads (0: torch's default, one per core). One thread is
+            the default: on a loaded 2-core machine a step ran 3-5x slower with two (bench/train_step.py).
+        min_depth, max_depth: DepthNet's output range, in the unit of the learnt translations (the
+            sigmoid disparity spans ``1 / max_depth .. 1 / min_depth``).
         objective: how the loss is computed (weights, instances, object warp, forward-warp upscale).
         resume: continue the run in ``output`` from its last checkpoint.
     """
@@ -106,8 +116,13 @@ class TrainConfig:
     val_batches: int = _setting(20, "val.txt batches after each epoch", low=0)
     arch: str = _setting("resnet18", "DepthNet architecture", choices=ARCHS)
     pretrained: str | None = _setting(
-        None, "ResNet-18 ImageNet weights: a state_dict file, or 'imagenet' (torchvision cache)"
+        "auto",
+        "ResNet-18 ImageNet start: auto (torchvision's cached file when there, else from scratch, said in one "
+        "line), imagenet (the cache, required), a state_dict file, or none",
     )
+    threads: int = _setting(1, "torch CPU threads (0: one per core)", low=0)
+    min_depth: float = _setting(0.1, "DepthNet's smallest depth", above=0.0)
+    max_depth: float = _setting(100.0, "DepthNet's largest depth", above=0.0)
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
     resume: bool = _setting(False, "continue the run in --output from its last checkpoint")
 
@@ -115,7 +130,9 @@ class TrainConfig:
         for f in dataclasses.fields(self):
             if f.name != "objective":
                 _check(_flag(f.name), getattr(self, f.name), f.metadata)
-        if self.arch == "dispresnet" and self.pretrained is not None:
+        if self.min_depth >= self.max_depth:
+            raise UserError(f"--min-depth must be below --max-depth, got {self.min_depth} and {self.max_depth}")
+        if self.arch == "dispresnet" and self.pretrained not in (None, "none", "auto"):
             raise UserError("--pretrained: DispResNet has no ImageNet weights (use --arch resnet18)")
         if self.height % 32 or self.width % 32:
             raise UserError(f"--height and --width must be multiples of 32, got {self.height}x{self.width}")
@@ -143,8 +160,32 @@ def build_model(cfg: TrainConfig) -> InstaDM:
     """DepthNet, Ego-PoseNet and Obj-PoseNet as the configuration says, around the objective."""
     from insta_dm.models import build_depth_net, build_pose_net
 
-    depth_net = build_depth_net(arch=cfg.arch, pretrained=cfg.pretrained)
+    pretrained, _ = resolve_init(cfg.pretrained, cfg.arch)
+    depth_net = build_depth_net(arch=cfg.arch, pretrained=pretrained, min_depth=cfg.min_depth, max_depth=cfg.max_depth)
     return InstaDM(depth_net, build_pose_net(), build_pose_net(), cfg.objective)
+
+
+def resolve_init(pretrained: str | None, arch: str = "resnet18") -> tuple[str | None, str]:
+    """The encoder's starting weights: ``(weights file or "imagenet" or None, what config.json records)``.
+
+    ``"auto"`` takes torchvision's cached ResNet-18 ImageNet file when it is there and otherwise says,
+    in one warning, that training starts from scratch and where the file would go.
+    """
+    from insta_dm.models import imagenet_weights_file
+
+    if pretrained in (None, "none") or arch != "resnet18":
+        return None, "random"
+    if pretrained == "auto":
+        path = imagenet_weights_file()
+        if path.is_file():
+            return str(path), f"imagenet: {path}"
+        log.warning(
+            "no ImageNet ResNet-18 weights at %s: training starts from scratch (random weights); "
+            "put torchvision's resnet18-f37072fd.pth there for the paper's start",
+            path,
+        )
+        return None, "random (no ImageNet weights file)"
+    return pretrained, f"imagenet: {pretrained}"
 
 
 def _flag(name: str) -> str:
@@ -172,7 +213,13 @@ OBJECTIVE_HELP = {
     "instances": "instance masks (--no-instances: the whole image as background, the ablation's baseline)",
     "object_warp": "how object regions are synthesised: the paper's forward projection, or inverse warping",
     "upscale": "forward projection's depth upsampling",
+    "balance": "how the terms are balanced: the paper's text (means, 1 - SSIM, squared smoothness) or the authors' "
+    "code (sums of the four directions' means, (1 - SSIM)/2, L1 smoothness over three frames)",
+    "auto_mask": "the authors' auto-mask (pixels the unwarped source explains better are left out)",
+    "forward_mask": "the authors' forward-warp validity mask (pixels no source pixel reaches are left out)",
 }
+#: Objective fields offered under another option name than their own (``--objective paper|authors``).
+OPTION_NAMES = {"balance": "objective"}
 #: Help text of the loss weights, offered as ``--<term>-weight`` (defaults: :class:`~insta_dm.model.LossWeights`).
 WEIGHT_HELP = {
     "photometric": "lambda_p",
@@ -183,7 +230,7 @@ WEIGHT_HELP = {
 }
 #: Fields of the objective the command line does not offer: their defaults hold.
 NOT_OFFERED = ("gamma", "height_prior")
-_CHOICES = {"object_warp": OBJECT_WARPS}
+_CHOICES = {"object_warp": OBJECT_WARPS, "balance": BALANCES}
 
 
 @dataclass(frozen=True)
@@ -241,7 +288,8 @@ def train_options() -> list[TrainOption]:
             elif g.name not in NOT_OFFERED:
                 help = OBJECTIVE_HELP.get(g.name, "")
                 path = ("objective", g.name)
-                options.append(TrainOption(g.name, path, g.default, _kind(g), help, _CHOICES.get(g.name)))
+                name = OPTION_NAMES.get(g.name, g.name)
+                options.append(TrainOption(name, path, g.default, _kind(g), help, _CHOICES.get(g.name)))
     return options
 
 

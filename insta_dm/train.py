@@ -47,7 +47,7 @@ from insta_dm.checkpoint import (
     set_rng_state,
     sweep_temporaries,
 )
-from insta_dm.config import TrainConfig, build_model
+from insta_dm.config import TrainConfig, build_model, resolve_init
 from insta_dm.distributed import World, deterministic_kernels, distribute, gather, setup_world
 from insta_dm.epochs import EpochDraws, epoch_samples, make_loader
 from insta_dm.model import TERMS, InstaDM
@@ -64,7 +64,9 @@ log = logging.getLogger(__name__)
 #: The run folder's lock (vis_annotate.lock): one training process writes a run.
 LOCK = "lock.json"
 #: Fields that must not change when a run is resumed (they decide what the checkpoint means).
-_FIXED_ON_RESUME = ("height", "width", "batch_size", "epoch_size", "max_instances", "arch", "seed", "objective")
+_FIXED_ON_RESUME = (
+    "height", "width", "batch_size", "epoch_size", "max_instances", "arch", "seed", "objective", "min_depth", "max_depth",
+)  # fmt: skip
 
 
 class NonFiniteLoss(RuntimeError):
@@ -118,7 +120,7 @@ def _check_weights(step: int, model: InstaDM, last: Path | None) -> None:
     raise NonFiniteLoss(f"step {step}: the update made weights non-finite ({shown}); training stopped, {kept}")
 
 
-def _record(cfg: TrainConfig, world: World) -> dict[str, Any]:
+def _record(cfg: TrainConfig, world: World, init: str) -> dict[str, Any]:
     import torchvision
 
     from insta_dm import __version__
@@ -134,6 +136,8 @@ def _record(cfg: TrainConfig, world: World) -> dict[str, Any]:
         },
         "world_size": world.size,
         "device": str(world.device),
+        "init": init,
+        "threads": torch.get_num_threads(),
         "host": platform.node(),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
@@ -218,8 +222,11 @@ def _train_split(cfg: TrainConfig):
 def _train(cfg: TrainConfig, world: World, run: Path, stop: StopSignals, progress: bool) -> TrainSummary:
     state, last = _resume_state(cfg, run)
     dataset = _train_split(cfg)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    pretrained, init = resolve_init(cfg.pretrained, cfg.arch) if state is None else (None, "checkpoint")
     torch.manual_seed(cfg.seed)  # identical initial weights in every process
-    model = build_model(cfg).to(world.device)
+    model = build_model(dataclasses.replace(cfg, pretrained=pretrained or "none")).to(world.device)
     optimizer = _optimizer(model, cfg)
     schedule = torch.optim.lr_scheduler.StepLR(optimizer, step_size=cfg.lr_decay_every, gamma=cfg.lr_decay)
     amp = cfg.amp and world.device.type == "cuda"
@@ -239,7 +246,7 @@ def _train(cfg: TrainConfig, world: World, run: Path, stop: StopSignals, progres
     logger = RunLog(run, world.main, step)
     if world.main:
         with output_errors(run):
-            (run / "config.json").write_text(json.dumps(_record(cfg, world), indent=2) + "\n")
+            (run / "config.json").write_text(json.dumps(_record(cfg, world, init), indent=2) + "\n")
     val = _val_dataset(cfg)
     draws = EpochDraws()
     loader = make_loader(

@@ -25,14 +25,16 @@ def _command_defaults() -> dict:
 def test_every_option_of_train_is_a_field_with_the_fields_default():
     import dataclasses
 
-    from insta_dm.config import NOT_OFFERED, TrainConfig
+    from insta_dm.config import NOT_OFFERED, OPTION_NAMES, TrainConfig
     from insta_dm.model import LossWeights, ObjectiveConfig
 
     params = _command_defaults()
     expected = {f.name: f.default for f in dataclasses.fields(TrainConfig) if f.name != "objective"}
     expected |= {f"{f.name}_weight": f.default for f in dataclasses.fields(LossWeights)}
     expected |= {
-        f.name: f.default for f in dataclasses.fields(ObjectiveConfig) if f.name not in ("weights", *NOT_OFFERED)
+        OPTION_NAMES.get(f.name, f.name): f.default
+        for f in dataclasses.fields(ObjectiveConfig)
+        if f.name not in ("weights", *NOT_OFFERED)
     }
     assert set(params) - {"help"} == set(expected)
     for name, default in expected.items():
