@@ -32,6 +32,7 @@ Examples:
   vis-annotate merge --output out
   vis-annotate render out --seq seq0000 --flow --occlusion
   vis-annotate view out --serve
+  vis-annotate fix out --edits out/edits/20261218-154500.json
 """
 
 
@@ -185,7 +186,10 @@ def main(verbose: bool) -> None:
 @click.option("--force", is_flag=True, help="redo sequences that are already done")
 @click.option("--fail-fast", is_flag=True, help="stop at the first failing sequence")
 @click.option("--dry-run", is_flag=True, help="print what would be done and exit")
-def run(jobs, shard, force, fail_fast, dry_run, **kw) -> None:
+@click.option(
+    "--discard-edits", is_flag=True, help="annotate sequences corrected by `vis-annotate fix` again, dropping the edits"
+)
+def run(jobs, shard, force, fail_fast, dry_run, discard_edits, **kw) -> None:
     """Annotate every sequence of INPUT into the dataset OUTPUT (resumable)."""
     from vis_annotate import runner
 
@@ -203,7 +207,13 @@ def run(jobs, shard, force, fail_fast, dry_run, **kw) -> None:
                 click.echo(f"  skip     {planned.name}")
             return
         summary = runner.run(
-            cfg, shard=shard_, jobs=jobs, force=force, fail_fast=fail_fast, progress=sys.stderr.isatty()
+            cfg,
+            shard=shard_,
+            jobs=jobs,
+            force=force,
+            fail_fast=fail_fast,
+            progress=sys.stderr.isatty(),
+            discard_edits=discard_edits,
         )
     if summary.merged:
         outcome = "dataset files written"
@@ -411,6 +421,39 @@ def view(out, port, max_width, jobs) -> None:
             server.serve_forever()
         except KeyboardInterrupt:
             pass
+
+
+@main.command(epilog=EXAMPLES)
+@click.argument("out", type=click.Path(file_okay=False))
+@click.option(
+    "--edits",
+    "edits_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="the edit file (the viewer's export, or OUT/edits/<time>.json of its --serve save)",
+)
+@click.option("--check", is_flag=True, help="only check the edits against the dataset; write nothing")
+def fix(out, edits_path, check) -> None:
+    """Apply track edits to the dataset OUT and rewrite every file made from its tracks."""
+    from vis_annotate.fix import fix as apply_fix
+
+    with _user_errors():
+        summary = apply_fix(out, edits_path, check=check)
+    for name in summary.already:
+        click.echo(f"{name}: {edits_path} was applied before; left as it is")
+    for name, count in summary.fixed.items():
+        if check:
+            click.echo(f"{name}: {count} edit(s) check out")
+            continue
+        ids = summary.ids[name]
+        changed = {old: new for old, new in ids.items() if old != new}
+        renumbered = ", ".join(f"{old}->{new}" for old, new in changed.items()) or "none changed"
+        click.echo(f"{name}: {count} edit(s) applied; {len(ids)} tracks, ids renumbered by size: {renumbered}")
+    if summary.dataset_files:
+        viewer = "; viewer updated" if summary.viewer else ""
+        click.echo(f"manifest.json and youtube_vis.json written to {out}{viewer}")
+    elif not check:
+        click.echo("nothing to change")
 
 
 @main.command()

@@ -20,6 +20,7 @@ import os
 from collections.abc import Collection, Iterable
 from pathlib import Path
 
+from vis_annotate.fix.record import edits_log
 from vis_annotate.lock import wait_for
 from vis_annotate.plan import STATE, RunPlan, run_record, sequence_folders, state_dir
 from vis_annotate.sources import eigen_test_sequences
@@ -163,6 +164,7 @@ def _write(plan: RunPlan, out: Path, parts: dict[str, dict], failed_names: list[
             "frames": sum(s["frames"] for s in sequences.values()),
             "tracks": sum(s["tracks"] for s in sequences.values()),
         },
+        "edits": edits_log(out),  # what `vis-annotate fix` applied (each sequence's own in its entry)
     }
     write_json(out / "manifest.json", manifest)
 

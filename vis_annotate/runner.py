@@ -40,6 +40,8 @@ from pathlib import Path
 
 from vis_annotate.annotate import annotate_sequence, annotate_sequences
 from vis_annotate.config import RunConfig
+from vis_annotate.fix.apply import recover as recover_fixes
+from vis_annotate.fix.record import refuse_to_undo
 from vis_annotate.lock import Lock, LockedError, acquire, clear_stale
 from vis_annotate.merge import merge, retract
 from vis_annotate.plan import (
@@ -110,17 +112,26 @@ def run(
     force: bool = False,
     fail_fast: bool = False,
     progress: bool = True,
+    discard_edits: bool = False,
 ) -> RunSummary:
     """Annotate every sequence of this shard that is not done yet, then merge if all are done.
 
+    A sequence corrected by ``vis-annotate fix`` and done with this configuration is kept; one the
+    run would annotate again (``force``, other options, changed frames) is refused unless
+    ``discard_edits`` (:mod:`vis_annotate.fix.record`). A fix a kill interrupted after its commit
+    point is completed first.
+
     Raises:
+        EditsWouldBeLost: the run would drop the corrections of fixed sequences (names them).
         ValueError, FileNotFoundError: the input cannot be listed or a stage cannot be set up
             (nothing is annotated then); with ``fail_fast``, the first sequence's error.
         OutputError: the output cannot be written (no space left, read-only): the run stops.
     """
     if jobs < 1:
         raise ValueError(f"--jobs must be at least 1, got {jobs}")
+    recover_fixes(cfg.output)
     plan = build_plan(cfg, shard, force=force)
+    refuse_to_undo(cfg.output, [p.name for p in plan.todo], discard_edits)
     record = run_record(cfg, shard, jobs)
     write_json(Path(cfg.output) / STATE / RUN_RECORD, record, indent=2)
     write_json(Path(cfg.output) / STATE / f"run-{shard[0]}-of-{shard[1]}.json", record, indent=2)
