@@ -36,10 +36,13 @@ import cv2
 import numpy as np
 
 from vis_annotate import __version__
+from vis_annotate.classes import COCO_NAMES, DEFAULT_CLASS_MAP
+from vis_annotate.fix.edits import tracks_digest
 from vis_annotate.occlusion import non_occluded
 from vis_annotate.render import (
     OCCLUDED_COLOR,
     SequenceFiles,
+    class_name,
     dataset_sequences,
     flow_to_color,
     map_sequences,
@@ -56,7 +59,7 @@ log = logging.getLogger(__name__)
 
 VIEWER_DIR = "viewer"
 # Bumped when the files written per sequence change, so that older folders are rebuilt.
-_FORMAT = 1
+_FORMAT = 2  # 2: the tracks' digest (the base of an edit file) and the run's categories
 _STATIC = ("index.html", "assets/viewer.js", "assets/viewer.css")
 _CONFIG_SHOWN = ("dataset", "segmenter", "min_score", "flow", "occlusion", "tau", "max_lost", "min_hits")
 
@@ -84,7 +87,7 @@ def _stat(path: Path) -> list[int] | None:
 def _cache_key(files: SequenceFiles, tracks_path: Path, stats: dict, options: dict) -> str:
     """What a sequence's viewer folder is made of: its files' sizes and times, its tracks file, its
     manifest entry (stats and review list) and the options."""
-    parts: list[Any] = [_FORMAT, options, stats, _stat(tracks_path)]
+    parts: list[Any] = [_FORMAT, options, stats, _stat(tracks_path), _stat(files.root / "mots" / f"{files.name}.txt")]
     for t in range(len(files)):
         for folder, suffix in (("image", ".jpg"), ("instances", ".png"), ("flow_f", ".flo"), ("flow_b", ".flo")):
             parts.append(_stat(files.path(folder, t, suffix)))
@@ -191,6 +194,7 @@ def _write_sequence(
         "tracks": tracks,
         "frames": frames,
         "review": review,
+        "digest": tracks_digest(mots) if (mots := root / "mots" / f"{name}.txt").is_file() else None,
     }
     _write_js(folder / "data.js", "sequence", data)
     lengths = [t["length"] for t in tracks]
@@ -208,6 +212,15 @@ def _write_sequence(
     }
     write_bytes(key_path, json.dumps({"key": key, "entry": entry}).encode())
     return entry
+
+
+def _categories(config: dict) -> list[dict[str, Any]]:
+    """The COCO categories the run keeps, for the viewer's class edit: id, name, KITTI-MOTS class."""
+    class_map = {int(k): int(v) for k, v in (config.get("class_map") or DEFAULT_CLASS_MAP).items()}
+    return [
+        {"id": cid, "name": COCO_NAMES.get(cid, str(cid)), "class": cls, "class_name": class_name(cls)}
+        for cid, cls in sorted(class_map.items())
+    ]
 
 
 def _wheel_png(size: int = 64) -> bytes:
@@ -288,6 +301,7 @@ def write_viewer(
         "sequences": entries,
         "failed": [{"name": k, "error": str(v)} for k, v in sorted(failed.items())],
         "has_manifest": manifest is not None,
+        "categories": _categories(config),
     }
     _copy_static(viewer)
     _write_js(viewer / "data" / "index.js", "dataset", index)

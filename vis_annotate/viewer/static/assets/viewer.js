@@ -23,6 +23,8 @@ const VisViewer = (() => {
     reviewIndex: -1,
     loaded: {},
     waiting: {},
+    edits: [], // pending edits, all sequences, in the order made (the EDITS.json list)
+    zoom: { s: 1, x: 0, y: 0 },
   };
 
   const $ = (id) => document.getElementById(id);
@@ -223,7 +225,9 @@ const VisViewer = (() => {
       for (const [a, b] of track.interpolated || []) track.state.fill(INTERPOLATED, a, b + 1);
       data.trackById.set(track.id, track);
     }
+    data.baseById = data.trackById;
     (data.review || []).forEach((entry, i) => (entry.index = i));
+    rebuildPreview(data);
   }
 
   /* ---------- one sequence ---------- */
@@ -300,6 +304,7 @@ const VisViewer = (() => {
     $("timeline").style.setProperty("--frac", (state.t + 0.5) / n);
     for (const li of document.querySelectorAll(".review-item")) li.classList.toggle("here", +li.dataset.frame === state.t);
     updateSelection();
+    updateEditTools();
     writeHash();
   }
 
@@ -318,11 +323,13 @@ const VisViewer = (() => {
     svg.classList.toggle("no-fill", !showMasks);
     const [w] = state.seq.source_size;
     // Labels are sized in screen pixels: 12 px whatever the frame's size on screen.
-    const unit = w / Math.max(1, svg.clientWidth || w);
+    const unit = w / Math.max(1, (svg.clientWidth || w) * state.zoom.s);
     const fontSize = 12 * unit;
     const labels = [];
     let present = false;
-    for (const [id, polygons] of state.seq.frames[state.t]) {
+    for (const [orig, polygons] of state.seq.frames[state.t]) {
+      const id = ownerAt(state.seq, orig, state.t);
+      if (!id) continue; // deleted by a pending edit
       const track = state.seq.trackById.get(id);
       const selected = id === state.track;
       present = present || selected;
@@ -422,13 +429,13 @@ const VisViewer = (() => {
 
   function renderTimeline() {
     const seq = state.seq;
-    $("track-count").textContent = seq.tracks.length;
+    $("track-count").textContent = seq.view.length;
     const rows = $("track-rows");
     rows.replaceChildren(
-      ...seq.tracks.map((track) => {
+      ...seq.view.map((track) => {
         const row = el(
           "div",
-          { class: "track-row", "data-track": track.id },
+          { class: "track-row" + (track.edited ? " edited" : ""), "data-track": track.id },
           el(
             "div",
             { class: "track-label", title: `track ${track.id}: ${track.class_name}, ${track.length} frames` },
@@ -436,6 +443,7 @@ const VisViewer = (() => {
             el("span", { class: "track-id", text: track.id }),
             el("span", { class: "track-class", text: track.class_name }),
             track.flagged.length ? el("span", { class: "flag-count", text: `⚑${track.flagged.length}` }) : null,
+            track.edited ? el("span", { class: "edited-mark", title: "changed by a pending edit", text: "✎" }) : null,
           ),
           el("canvas", { class: "track-bar" }),
         );
@@ -449,7 +457,7 @@ const VisViewer = (() => {
         return row;
       }),
     );
-    if (!seq.tracks.length) rows.append(el("div", { class: "note", text: "no track in this sequence" }));
+    if (!seq.view.length) rows.append(el("div", { class: "note", text: "no track in this sequence" }));
     $("timeline-ruler").querySelector("canvas").onclick = (e) => goTo(frameAt(e));
     $("timeline-flags").querySelector("canvas").onclick = (e) => goTo(frameAt(e));
     $("timeline-flags").hidden = !(seq.review && seq.review.length);
@@ -575,7 +583,8 @@ const VisViewer = (() => {
             class:
               "review-item" +
               (entry.index === state.reviewIndex ? " current" : "") +
-              (entry.frame === state.t ? " here" : ""),
+              (entry.frame === state.t ? " here" : "") +
+              (answered(entry) ? " answered" : ""),
             "data-index": entry.index,
             "data-frame": entry.frame,
             "data-track": entry.track,
@@ -599,6 +608,16 @@ const VisViewer = (() => {
     );
   }
 
+  /* Whether a pending edit answers the entry (an accept of it, or an edit made from it). */
+  function answered(entry) {
+    return state.edits.some(
+      (e) =>
+        e.sequence === state.seq.name &&
+        ((e.op === "accept" && e.track === entry.track && e.frame === entry.frame && (!e.kind || e.kind === entry.kind)) ||
+          (e.entry && e.entry.track === entry.track && e.entry.frame === entry.frame && e.entry.kind === entry.kind)),
+    );
+  }
+
   function openReview(entry) {
     stop();
     state.reviewIndex = entry.index;
@@ -607,8 +626,9 @@ const VisViewer = (() => {
     }
     reveal(document.querySelector(".review-col"), document.querySelector(`.review-item[data-index="${entry.index}"]`));
     state.t = entry.frame;
-    select(state.seq.trackById.has(entry.track) ? entry.track : null);
-    if (!state.seq.trackById.has(entry.track)) {
+    const shown = state.seq.baseById.has(entry.track) ? ownerAt(state.seq, entry.track, entry.frame) : 0;
+    select(shown || null);
+    if (!shown) {
       const note = $("stage-note");
       note.hidden = false;
       note.textContent = `track ${entry.track} is not in the dataset (dropped by the tracker's finish)`;
@@ -645,6 +665,8 @@ const VisViewer = (() => {
     $("btn-play").setAttribute("aria-label", "play");
   }
 
+  const EDIT_KEYS = { s: "split", d: "delete_detection", x: "delete_track", g: "merge", w: "swap", a: "accept" };
+
   let bound = false;
   function bindControls() {
     if (bound) return;
@@ -677,6 +699,8 @@ const VisViewer = (() => {
     }
     $("masks").addEventListener("click", () => state.track !== null && select(null));
     document.addEventListener("keydown", onKey);
+    bindEdits();
+    bindZoom();
     let pending = null;
     window.addEventListener("resize", () => {
       cancelAnimationFrame(pending);
@@ -715,11 +739,468 @@ const VisViewer = (() => {
       stepReview(e.key === "n" ? 1 : -1);
     } else if (e.key === "Escape") {
       select(null);
+    } else if (EDIT_KEYS[e.key]) {
+      EDIT_ACTIONS[EDIT_KEYS[e.key]]();
+    } else if (e.key === "u") {
+      undo();
+    } else if (e.key === "c" && state.track !== null) {
+      $("edit-class").focus();
+    } else if (e.key === "+" || e.key === "=") {
+      zoomAt(1.5);
+    } else if (e.key === "-") {
+      zoomAt(1 / 1.5);
+    } else if (e.key === "0") {
+      zoomAt(1 / state.zoom.s);
     } else {
       return;
     }
     e.preventDefault();
   }
 
-  return { dataset, sequence, missing };
+  /* ---------- edits ----------
+   *
+   * Pending edits are kept in the order made, as the EDITS.json list that `vis-annotate fix` applies
+   * (vis_annotate/fix/edits.py). Each sequence shows a preview of its edits: owner[o][t] is the id
+   * that holds base track o's mask in frame t after them (0: deleted). Ids are the dataset's, and a
+   * split's new part gets the largest id in use + 1, written into the edit as new_track.
+   */
+
+  const OPS_TEXT = {
+    merge: (e) => `merge ${e.track} into ${e.into}${e.from === undefined ? "" : ` from frame ${e.from}`}`,
+    split: (e) => `split ${e.track} at frame ${e.frame} (new track ${e.new_track})`,
+    swap: (e) => `swap ${e.track} and ${e.with} from frame ${e.from}`,
+    set_class: (e) => `track ${e.track} is a ${categoryName(e.category)}`,
+    delete_track: (e) => `delete track ${e.track}`,
+    delete_detection: (e) => `delete track ${e.track}'s mask in frame ${e.frame}`,
+    accept: (e) => `accept ${e.kind || "the entries"} of track ${e.track} at frame ${e.frame}`,
+  };
+
+  function categoryName(id) {
+    const c = (state.dataset.categories || []).find((c) => c.id === id);
+    return c ? c.name : `category ${id}`;
+  }
+
+  function ownerAt(seq, orig, t) {
+    const owner = seq.preview.owner.get(orig);
+    return owner ? owner[t] : 0;
+  }
+
+  function basePreview(seq) {
+    const n = seq.stems.length;
+    const owner = new Map();
+    const info = new Map();
+    for (const track of seq.tracks) {
+      const a = new Int32Array(n);
+      for (let t = 0; t < n; t++) if (track.state[t]) a[t] = track.id;
+      owner.set(track.id, a);
+      info.set(track.id, { class: track.class, class_name: track.class_name });
+    }
+    return { owner, info, edited: new Set() };
+  }
+
+  function clonePreview(p) {
+    const owner = new Map();
+    for (const [k, a] of p.owner) owner.set(k, a.slice());
+    return { owner, info: new Map(p.info), edited: new Set(p.edited) };
+  }
+
+  const frameText = (frames) => (frames.length === 1 ? `frame ${frames[0]}` : `frames ${frames[0]}-${frames[frames.length - 1]}`);
+
+  function framesOf(p, id) {
+    const out = new Set();
+    for (const a of p.owner.values()) for (let t = 0; t < a.length; t++) if (a[t] === id) out.add(t);
+    return [...out].sort((x, y) => x - y);
+  }
+
+  function idsInUse(p) {
+    const ids = new Set();
+    for (const a of p.owner.values()) for (const v of a) if (v) ids.add(v);
+    return ids;
+  }
+
+  /* Apply one edit to a preview; returns what is wrong (as `vis-annotate fix` would say), or null. */
+  function applyEdit(seq, p, e) {
+    const n = seq.stems.length;
+    const ids = idsInUse(p);
+    const need = (id) => (ids.has(id) ? null : `${seq.name} has no track ${id}`);
+    const inRange = (t) => (t >= 0 && t < n ? null : `frame ${t} is out of range (0..${n - 1})`);
+    const move = (from, to, pred) => {
+      for (const a of p.owner.values()) for (let t = 0; t < n; t++) if (a[t] === from && pred(t)) a[t] = to;
+    };
+    let err;
+    switch (e.op) {
+      case "merge": {
+        if ((err = need(e.track) || need(e.into))) return err;
+        if (e.track === e.into) return `merges track ${e.track} into itself`;
+        const moved = framesOf(p, e.track).filter((t) => e.from === undefined || t >= e.from);
+        if (!moved.length) return `track ${e.track} has no frame from ${e.from} on`;
+        const into = new Set(framesOf(p, e.into));
+        const both = moved.filter((t) => into.has(t));
+        if (both.length) return `tracks ${e.track} and ${e.into} overlap in time (both in ${frameText(both)}): split one first`;
+        move(e.track, e.into, (t) => e.from === undefined || t >= e.from);
+        p.edited.add(e.into);
+        break;
+      }
+      case "split": {
+        if ((err = need(e.track) || inRange(e.frame))) return err;
+        const frames = framesOf(p, e.track);
+        if (!frames.some((t) => t >= e.frame)) return `track ${e.track} has no frame from ${e.frame} on`;
+        if (frames[0] >= e.frame) return `track ${e.track} starts at frame ${frames[0]}: nothing before the split`;
+        if (ids.has(e.new_track)) return `new_track ${e.new_track} is an id in use`;
+        move(e.track, e.new_track, (t) => t >= e.frame);
+        p.info.set(e.new_track, { ...p.info.get(e.track) });
+        p.edited.add(e.track).add(e.new_track);
+        break;
+      }
+      case "swap": {
+        if ((err = need(e.track) || need(e.with) || inRange(e.from))) return err;
+        if (e.track === e.with) return `swaps track ${e.track} with itself`;
+        for (const a of p.owner.values()) {
+          for (let t = e.from; t < n; t++) {
+            if (a[t] === e.track) a[t] = e.with;
+            else if (a[t] === e.with) a[t] = e.track;
+          }
+        }
+        p.edited.add(e.track).add(e.with);
+        break;
+      }
+      case "set_class": {
+        if ((err = need(e.track))) return err;
+        const c = (state.dataset.categories || []).find((c) => c.id === e.category);
+        if (!c) return `category ${e.category} is not among the run's classes`;
+        p.info.set(e.track, { class: c.class, class_name: c.class_name });
+        p.edited.add(e.track);
+        break;
+      }
+      case "delete_track":
+        if ((err = need(e.track))) return err;
+        move(e.track, 0, () => true);
+        break;
+      case "delete_detection":
+        if ((err = need(e.track) || inRange(e.frame))) return err;
+        if (!framesOf(p, e.track).includes(e.frame)) return `track ${e.track} has no mask in frame ${e.frame}`;
+        move(e.track, 0, (t) => t === e.frame);
+        p.edited.add(e.track);
+        break;
+      case "accept":
+        if (!(seq.review || []).some((r) => r.track === e.track && r.frame === e.frame && (!e.kind || r.kind === e.kind))) {
+          return `no review entry of track ${e.track} at frame ${e.frame}`;
+        }
+        break;
+      default:
+        return `unknown op ${e.op}`;
+    }
+    return null;
+  }
+
+  const colorOf = (seq, id) => {
+    const base = seq.baseById.get(id);
+    if (base) return base.color;
+    // As render.track_color: golden-ratio hue steps.
+    const h = (id * 0.618033988749895) % 1;
+    const sat = id % 2 ? 0.85 : 0.6;
+    const v = 0.95;
+    const i = Math.floor(h * 6);
+    const f = h * 6 - i;
+    const [pp, q, tt] = [v * (1 - sat), v * (1 - sat * f), v * (1 - sat * (1 - f))];
+    const rgb = [[v, tt, pp], [q, v, pp], [pp, v, tt], [pp, q, v], [tt, pp, v], [v, pp, q]][i % 6];
+    return "#" + rgb.map((x) => Math.round(x * 255).toString(16).padStart(2, "0")).join("");
+  };
+
+  /* The tracks as the pending edits leave them: seq.view (by id) and seq.trackById. */
+  function rebuildPreview(seq) {
+    const p = basePreview(seq);
+    for (const e of state.edits) if (e.sequence === seq.name) applyEdit(seq, p, e);
+    seq.preview = p;
+    const n = seq.stems.length;
+    const byId = new Map();
+    for (const [orig, a] of p.owner) {
+      const base = seq.baseById.get(orig);
+      for (let t = 0; t < n; t++) {
+        if (!a[t]) continue;
+        let track = byId.get(a[t]);
+        if (!track) {
+          const info = p.info.get(a[t]) || { class: base.class, class_name: base.class_name };
+          track = { id: a[t], ...info, color: colorOf(seq, a[t]), state: new Uint8Array(n), flagged: new Set(), edited: p.edited.has(a[t]) };
+          byId.set(a[t], track);
+        }
+        track.state[t] = base.state[t];
+      }
+    }
+    for (const entry of seq.review || []) {
+      const id = seq.baseById.has(entry.track) ? ownerAt(seq, entry.track, entry.frame) : 0;
+      if (id && byId.has(id)) byId.get(id).flagged.add(entry.frame);
+    }
+    for (const track of byId.values()) {
+      const frames = [];
+      const interp = [];
+      for (let t = 0; t < n; t++) {
+        if (track.state[t] === MATCHED) frames.push(t);
+        else if (track.state[t] === INTERPOLATED) interp.push(t);
+      }
+      track.matched = toRuns(frames);
+      track.interpolated = seq.interpolation_known ? toRuns(interp) : [];
+      const all = [...frames, ...interp].sort((x, y) => x - y);
+      track.first = all[0];
+      track.last = all[all.length - 1];
+      track.length = all.length;
+      track.flagged = [...track.flagged].sort((x, y) => x - y);
+      if (!seq.interpolation_known) track.interpolated = null;
+    }
+    seq.view = [...byId.values()].sort((a, b) => a.id - b.id);
+    seq.trackById = byId;
+  }
+
+  function toRuns(frames) {
+    const out = [];
+    for (const t of frames) {
+      if (out.length && t === out[out.length - 1][1] + 1) out[out.length - 1][1] = t;
+      else out.push([t, t]);
+    }
+    return out;
+  }
+
+  function currentEntry() {
+    return (state.seq.review || []).find((e) => e.index === state.reviewIndex) || null;
+  }
+
+  /* Add an edit of the shown sequence (checked against the preview first). */
+  function addEdit(fields) {
+    const seq = state.seq;
+    const edit = { op: fields.op, sequence: seq.name, ...fields };
+    const entry = currentEntry();
+    if (entry && fields.op !== "accept" && seq.baseById.has(entry.track) && ownerAt(seq, entry.track, entry.frame) === fields.track) {
+      edit.entry = { kind: entry.kind, track: entry.track, frame: entry.frame };
+    }
+    const trial = clonePreview(seq.preview);
+    const err = applyEdit(seq, trial, edit);
+    showEditError(err);
+    if (err) return false;
+    state.edits.push(edit);
+    afterEdits(edit.op === "split" ? edit.new_track : edit.op === "merge" ? edit.into : state.track);
+    return true;
+  }
+
+  function afterEdits(keep) {
+    const seq = state.seq;
+    rebuildPreview(seq);
+    state.track = keep !== null && seq.trackById.has(keep) ? keep : null;
+    renderTimeline();
+    drawReviewList();
+    renderEdits();
+    goTo(state.t);
+  }
+
+  function undo(index = state.edits.length - 1) {
+    if (index < 0) return;
+    const [removed] = state.edits.splice(index, 1);
+    showEditError(null);
+    for (const seq of Object.values(state.loaded)) if (seq.name === removed.sequence) rebuildPreview(seq);
+    afterEdits(state.track);
+  }
+
+  function showEditError(text) {
+    const box = $("edit-error");
+    box.hidden = !text;
+    box.textContent = text ? `not added: ${text}` : "";
+  }
+
+  function renderEdits() {
+    $("pending-count").textContent = state.edits.length;
+    $("pending-list").replaceChildren(
+      ...state.edits.map((e, i) =>
+        el("li", { class: "pending-item", "data-op": e.op, "data-index": i },
+          el("span", { class: "seq", text: e.sequence }), el("span", { class: "what", text: OPS_TEXT[e.op](e) }),
+          el("button", { class: "undo-one", title: "undo this edit", text: "×", onclick: () => undo(i) })),
+      ),
+    );
+    const none = !state.edits.length;
+    for (const id of ["btn-undo", "btn-export", "btn-save"]) $(id).disabled = none;
+    $("edit-status").textContent = none ? "no pending edit" : "";
+    updateEditTools();
+  }
+
+  function updateEditTools() {
+    if (!state.seq) return;
+    const track = state.track === null ? null : state.seq.trackById.get(state.track);
+    const entry = currentEntry();
+    $("edit-subject").textContent = track
+      ? `track ${track.id} · frame ${state.t}`
+      : entry ? `review entry: track ${entry.track} · frame ${entry.frame}` : "select a track or a review entry";
+    for (const id of ["btn-split", "btn-delete-detection", "btn-delete-track", "btn-merge", "btn-swap", "edit-class", "edit-target"]) {
+      $(id).disabled = !track;
+    }
+    $("btn-accept").disabled = !entry;
+    const target = $("edit-target");
+    const keep = target.value;
+    const others = track ? state.seq.view.filter((t) => t.id !== track.id) : [];
+    target.replaceChildren(
+      el("option", { value: "", text: "other track…" }),
+      ...others.map((t) => el("option", { value: t.id, text: `${t.id} ${t.class_name} (${t.first}–${t.last})` })),
+    );
+    if (others.some((t) => String(t.id) === keep)) target.value = keep;
+    const cls = $("edit-class");
+    cls.replaceChildren(
+      el("option", { value: "", text: "class…" }),
+      ...(state.dataset.categories || []).map((c) => el("option", { value: c.id, text: c.name })),
+    );
+  }
+
+  function target() {
+    const v = $("edit-target").value;
+    if (v === "") {
+      showEditError("choose the other track under “with” first");
+      return null;
+    }
+    return +v;
+  }
+
+  const EDIT_ACTIONS = {
+    split: () => state.track !== null && addEdit({ op: "split", track: state.track, frame: state.t, new_track: Math.max(0, ...idsInUse(state.seq.preview)) + 1 }),
+    delete_detection: () => state.track !== null && addEdit({ op: "delete_detection", track: state.track, frame: state.t }),
+    delete_track: () => state.track !== null && addEdit({ op: "delete_track", track: state.track }),
+    merge: () => {
+      const into = state.track !== null && target();
+      if (!into) return;
+      const edit = { op: "merge", track: state.track, into };
+      if ($("edit-from-here").checked) edit.from = state.t;
+      addEdit(edit);
+    },
+    swap: () => {
+      const other = state.track !== null && target();
+      if (other) addEdit({ op: "swap", track: state.track, with: other, from: state.t });
+    },
+    accept: () => {
+      const entry = currentEntry();
+      if (entry) addEdit({ op: "accept", track: entry.track, frame: entry.frame, kind: entry.kind });
+    },
+  };
+
+  /* The EDITS.json document of the pending edits, with each edited sequence's tracks digest. */
+  function editsDocument() {
+    const base = {};
+    for (const e of state.edits) {
+      const seq = state.loaded[e.sequence];
+      if (seq && seq.digest) base[e.sequence] = seq.digest;
+    }
+    const edits = state.edits.map((e) => ({ ...e }));
+    return { format: "vis-annotate-edits", version: 1, base, edits };
+  }
+
+  function exportEdits() {
+    const text = JSON.stringify(editsDocument(), null, 1) + "\n";
+    const url = URL.createObjectURL(new Blob([text], { type: "application/json" }));
+    const a = el("a", { href: url, download: "EDITS.json" });
+    document.body.append(a);
+    a.click();
+    a.remove();
+    setTimeout(() => URL.revokeObjectURL(url), 1000);
+    $("edit-status").textContent = `downloaded EDITS.json: vis-annotate fix ${state.dataset.path} --edits EDITS.json`;
+  }
+
+  async function saveEdits() {
+    const status = $("edit-status");
+    try {
+      const response = await fetch("/api/edits", {
+        method: "POST",
+        headers: { "Content-Type": "application/json" },
+        body: JSON.stringify(editsDocument(), null, 1) + "\n",
+      });
+      const answer = await response.json();
+      if (!response.ok) throw new Error(answer.error || response.statusText);
+      status.textContent = `saved ${answer.saved}: vis-annotate fix ${state.dataset.path} --edits ${answer.path}`;
+      status.dataset.saved = answer.path;
+    } catch (err) {
+      status.textContent = `not saved: ${err.message || err}`;
+    }
+  }
+
+  function bindEdits() {
+    $("btn-split").onclick = EDIT_ACTIONS.split;
+    $("btn-delete-detection").onclick = EDIT_ACTIONS.delete_detection;
+    $("btn-delete-track").onclick = EDIT_ACTIONS.delete_track;
+    $("btn-merge").onclick = EDIT_ACTIONS.merge;
+    $("btn-swap").onclick = EDIT_ACTIONS.swap;
+    $("btn-accept").onclick = EDIT_ACTIONS.accept;
+    $("edit-class").onchange = (e) => {
+      if (e.target.value !== "" && state.track !== null) addEdit({ op: "set_class", track: state.track, category: +e.target.value });
+    };
+    $("btn-undo").onclick = () => undo();
+    $("btn-export").onclick = exportEdits;
+    $("btn-save").onclick = saveEdits;
+    $("btn-save").hidden = !location.protocol.startsWith("http");
+    for (const b of document.querySelectorAll("#edit-panel button")) b.addEventListener("mousedown", (e) => e.preventDefault());
+    window.addEventListener("beforeunload", (e) => {
+      if (state.edits.length) e.preventDefault();
+    });
+    renderEdits();
+  }
+
+  /* ---------- zoom on the frame ---------- */
+
+  function applyZoom() {
+    const z = state.zoom;
+    const stage = $("stage");
+    const w = stage.clientWidth;
+    const h = stage.clientHeight;
+    z.x = Math.min(0, Math.max(w - w * z.s, z.x));
+    z.y = Math.min(0, Math.max(h - h * z.s, z.y));
+    $("zoom").style.transform = `translate(${z.x}px, ${z.y}px) scale(${z.s})`;
+    stage.classList.toggle("zoomed", z.s > 1);
+    $("zoom-level").textContent = `${Math.round(z.s * 100)}%`;
+  }
+
+  function zoomAt(factor, cx, cy) {
+    const z = state.zoom;
+    const s = Math.min(8, Math.max(1, z.s * factor));
+    const stage = $("stage");
+    if (cx === undefined) [cx, cy] = [stage.clientWidth / 2, stage.clientHeight / 2];
+    z.x = cx - ((cx - z.x) * s) / z.s;
+    z.y = cy - ((cy - z.y) * s) / z.s;
+    z.s = s;
+    applyZoom();
+    if (state.seq) drawMasks();
+  }
+
+  function bindZoom() {
+    const stage = $("stage");
+    stage.addEventListener(
+      "wheel",
+      (e) => {
+        e.preventDefault();
+        const r = stage.getBoundingClientRect();
+        zoomAt(Math.exp(-e.deltaY * 0.0015), e.clientX - r.left, e.clientY - r.top);
+      },
+      { passive: false },
+    );
+    let drag = null;
+    stage.addEventListener("mousedown", (e) => {
+      if (state.zoom.s > 1 && e.button === 0) drag = { x: e.clientX, y: e.clientY, moved: false };
+    });
+    window.addEventListener("mousemove", (e) => {
+      if (!drag) return;
+      const dx = e.clientX - drag.x;
+      const dy = e.clientY - drag.y;
+      if (Math.abs(dx) + Math.abs(dy) > 3) drag.moved = true;
+      if (!drag.moved) return;
+      state.zoom.x += dx;
+      state.zoom.y += dy;
+      drag.x = e.clientX;
+      drag.y = e.clientY;
+      applyZoom();
+    });
+    window.addEventListener("mouseup", () => {
+      if (drag && drag.moved) {
+        // The click that ends a drag selects nothing.
+        stage.addEventListener("click", (e) => e.stopPropagation(), { capture: true, once: true });
+      }
+      drag = null;
+    });
+    $("btn-zoom-in").onclick = () => zoomAt(1.5);
+    $("btn-zoom-out").onclick = () => zoomAt(1 / 1.5);
+    $("btn-zoom-reset").onclick = () => zoomAt(1 / state.zoom.s);
+    applyZoom();
+  }
+
+  return { dataset, sequence, missing, editsDocument };
 })();
