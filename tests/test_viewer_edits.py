@@ -185,7 +185,8 @@ def post(url: str, body: bytes, content_type: str = "application/json", host: st
 
 
 def test_the_save_endpoint_checks_the_body_and_chooses_the_name(out, served):
-    good = {"format": "vis-annotate-edits", "version": 1, "edits": [{"op": "delete_track", "sequence": SEQ, "track": 3}]}
+    good = {"format": "vis-annotate-edits", "version": 1}
+    good["edits"] = [{"op": "delete_track", "sequence": SEQ, "track": 3}]
     status, answer = post(served, json.dumps(good).encode())
     assert status == 201 and answer["saved"].startswith("edits/") and answer["saved"].endswith(".json")
     status, again = post(served, json.dumps(good).encode())  # the same second: another name
