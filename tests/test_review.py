@@ -12,7 +12,7 @@ from scenes import Box, Scene
 
 from vis_annotate.config import resolve_config
 from vis_annotate.instances import Detections
-from vis_annotate.review import KINDS, Link, ReviewRules, review_list
+from vis_annotate.review import KINDS, Link, ReviewRules, doubt_of, review_list
 from vis_annotate.runner import run
 from vis_annotate.synth import generate
 from vis_annotate.track import MaskTracker, TrackerConfig
@@ -148,9 +148,9 @@ def test_class_change_along_a_track():
     assert review[0]["doubt"] == pytest.approx(2 * 3 / 12, abs=1e-4)
 
 
-def test_entries_sorted_by_doubt_and_clipped():
-    # A link whose runner-up scored more than it (the assignment chose a larger total) is at most
-    # doubtful, not beyond; one track's two runs of near-tau links are two entries.
+def test_entries_sorted_by_doubt_and_saturating_below_one():
+    # A link whose runner-up scored more than it (the assignment chose a larger total) is the most
+    # doubtful, squeezed below 1; one track's two runs of near-tau links are two entries.
     links = [
         Link(1, 7, 0.80, 0.88, 0.9),
         Link(2, 7, 0.95, 0.00, 0.9),
@@ -164,7 +164,8 @@ def test_entries_sorted_by_doubt_and_clipped():
     tracker_tracks = []  # no class changes to look for
     review = review_list(tracked, tracker_tracks, {7: 1}, links, TrackerConfig(), ReviewRules())
     assert [(e["kind"], e["frame"]) for e in review] == [("close_margin", 1), ("near_tau", 6), ("near_tau", 3)]
-    assert review[0]["doubt"] == 1.0 and "larger total" in review[0]["message"]
+    assert review[0]["doubt"] == pytest.approx(0.8 + 0.2 * 1.0 / 1.2, abs=1e-4)  # raw 1 - (0.8 - 0.88) / 0.1
+    assert review[0]["doubt"] < 1 and "larger total" in review[0]["message"]
     assert review[2]["detail"]["links"] == 2
     assert [e["doubt"] for e in review] == sorted((e["doubt"] for e in review), reverse=True)
 
@@ -175,7 +176,9 @@ def test_thresholds_decide_what_is_listed():
     tracked, _ = review_of(scene, detections=dets)
     strict = ReviewRules(few_frames=13)  # longer than the sequence: a track of all 12 frames is not short
     assert [e["kind"] for e in review_list(tracked, [], {}, [], TrackerConfig(), strict)] == ["interpolated"]
-    assert review_list(tracked, [], {}, [], replace(TrackerConfig(), max_lost=1), strict)[0]["doubt"] == 1.0
+    assert review_list(tracked, [], {}, [], replace(TrackerConfig(), max_lost=1), strict)[0]["doubt"] == pytest.approx(
+        doubt_of(2 / 1), abs=1e-4
+    )
 
 
 def test_a_run_writes_each_sequence_review_list(tmp_path):
@@ -201,3 +204,41 @@ def test_a_run_writes_each_sequence_review_list(tmp_path):
                 assert entry["detail"]["frames"] == len(track["frames"]) + len(track["interpolated"])
             kinds.add(entry["kind"])
     assert len(kinds) >= 3, kinds  # the noisy preset plants several kinds of doubt
+
+
+def test_doubt_keeps_order_and_stays_below_one():
+    raws = [0.0, 0.3, 0.8, 0.81, 1.0, 1.5, 3.0, 10.0, 100.0]
+    doubts = [doubt_of(x) for x in raws]
+    assert doubts[:3] == raws[:3]
+    assert all(a < b for a, b in zip(doubts, doubts[1:])) and round(doubts[-1], 4) < 1.0
+    assert doubts[4] == pytest.approx(0.9)
+
+
+def test_near_tau_is_above_tau_and_leftover_links_are_below_tau():
+    config = TrackerConfig()  # tau 0.5, tau_leftover 0.2
+    links = [Link(1, 7, 0.53, 0.0, 0.9), Link(3, 7, 0.40, 0.0, 0.9), Link(5, 7, 0.95, 0.0, 0.9)]
+    scene = Scene(frames=7, boxes=[Box(CAR, x=5, y=10, w=30, h=16, vx=3)])
+    tracked, _ = review_of(scene)
+    review = review_list(tracked, [], {7: 1}, links, config, ReviewRules())
+    near, below = only(review, "near_tau"), only(review, "below_tau")
+    assert near["frame"] == 1 and "0.03 above tau 0.50" in near["message"]
+    assert near["doubt"] == pytest.approx(1 - 0.03 / 0.1, abs=1e-4)
+    assert below["frame"] == 3 and "below tau 0.50" in below["message"] and "leftover" in below["message"]
+    assert below["doubt"] == pytest.approx(doubt_of(0.5 + 0.5 * (0.5 - 0.4) / (0.5 - 0.2)), abs=1e-4)
+
+
+def test_equal_doubts_are_ordered_by_the_numbers():
+    # Three links the flow cue scored 0 (raw doubt 1 each): the lowest winning affinity first, then
+    # the longer run of flagged links.
+    links = [
+        Link(1, 7, 0.90, 0.0, 0.0),
+        Link(3, 8, 0.70, 0.0, 0.0),
+        Link(5, 9, 0.90, 0.0, 0.0),
+        Link(6, 9, 0.90, 0.0, 0.0),
+    ]
+    scene = Scene(frames=7, boxes=[Box(CAR, x=5, y=10, w=30, h=16, vx=3)])
+    tracked, _ = review_of(scene)
+    review = review_list(tracked, [], {7: 1, 8: 2, 9: 3}, links, TrackerConfig(), ReviewRules())
+    flow = [e for e in review if e["kind"] == "flow_disagrees"]
+    assert len({e["doubt"] for e in flow}) == 1
+    assert [e["track"] for e in flow] == [2, 3, 1]

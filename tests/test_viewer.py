@@ -42,8 +42,8 @@ def tracks_in_id_maps(root: Path, name: str) -> dict[int, list[int]]:
 
 
 def by_doubt(review: list[dict]) -> list[dict]:
-    """Worst doubt first, as the viewer lists them."""
-    return sorted(review, key=lambda e: (-e["doubt"], e["frame"], e["track"]))
+    """Worst doubt first, as the viewer lists them (equal doubts in the list's order)."""
+    return sorted(review, key=lambda e: -e["doubt"])
 
 
 def add_review_fixture(root: Path) -> dict[str, list[dict]]:

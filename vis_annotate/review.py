@@ -10,9 +10,13 @@ best competing affinity, ``f``: the flow cue's score, ``tau`` the link threshold
 - ``close_margin``: a link whose runner-up was close, ``a - r < margin`` (``r > 0``): the track's
   best other detection, or the detection's best other track, nearly won (a detection split in
   two, two tracks on one object), or won locally and lost to the assignment's total (``r > a``).
-  Doubt ``1 - (a - r) / margin``, at most 1.
-- ``near_tau``: a link barely above the threshold, ``a - tau < near_tau``. Doubt
-  ``1 - (a - tau) / near_tau``.
+  Raw doubt ``1 - (a - r) / margin`` (above 1 when ``r > a``).
+- ``near_tau``: a link of the first round barely above the threshold, ``0 <= a - tau < near_tau``.
+  Raw doubt ``1 - (a - tau) / near_tau``.
+- ``below_tau``: a link the leftover round made, ``tau_leftover <= a < tau`` (the tracks and
+  detections the first round left, linked at the lower threshold). Raw doubt
+  ``0.5 + 0.5 * (tau - a) / (tau - tau_leftover)``: at least a half, since the first round's rule
+  would not have made it.
 - ``flow_disagrees``: a link the paper's rule would not have made, ``f <= tau``: the mask warped
   by the flow misses the detection, and a motion cue linked them (the flow or the link is wrong,
   and the flow is written to the dataset either way). Doubt ``1 - f / tau``.
@@ -23,16 +27,22 @@ best competing affinity, ``f``: the flow cue's score, ``tau`` the link threshold
   written. Doubt ``gap / max_lost`` (``gap`` frames; the longest gap the tracker bridges is
   ``max_lost``), at the gap's first written frame.
 - ``class_change``: each run of a track's observations detected as another category than the
-  track's (a car seen as a truck). Doubt ``2 * share``, at most 1, with ``share`` the fraction of
-  the track's observations that disagree with its category (a 50/50 track is 1).
+  track's (a car seen as a truck). Raw doubt ``2 * share``, with ``share`` the fraction of the
+  track's observations that disagree with its category (a 50/50 track is 1).
 
-The three link rules report each run of consecutive flagged links of a track once, at its worst
+A raw doubt ``x`` is the entry's ``doubt`` up to 0.8; above, it is ``0.8 + 0.2 * (x - 0.8) / (x - 0.6)``
+(1 reads 0.9, 2 reads 0.971), which keeps their order and stays below 1, so that raw doubts of 1
+and more (a runner-up that beat the link, a flow score of 0) do not all read 1.00. The entry's ``detail`` holds the
+numbers behind it; entries of equal doubt are ordered by them (a lower winning affinity, then a
+longer run of flagged links or frames, first).
+
+The four link rules report each run of consecutive flagged links of a track once, at its worst
 link (the earliest on a tie), with the run's length in ``detail`` (``links``) and its first and
 last frame in the message: a thin object whose every link is near ``tau`` is one entry, not forty.
 
 Entries are ``{"kind", "track", "frame", "doubt", "message", "detail"}``: ``track`` the final
 (renumbered by size) id, ``frame`` the 0-based index, ``detail`` the numbers behind the doubt. The
-list is sorted by doubt, worst first (ties: by frame, track, kind). It goes into
+list is sorted by doubt, worst first (ties: as above, then by frame, track, kind). It goes into
 ``OUT/.state/<seq>/done.json`` and ``manifest.json`` (``sequences.<seq>.review``); the viewer
 shows it.
 """
@@ -53,7 +63,10 @@ if TYPE_CHECKING:
 
 __all__ = ["KINDS", "Link", "ReviewRules", "review_list"]
 
-KINDS = ("close_margin", "near_tau", "flow_disagrees", "short_track", "interpolated", "class_change")
+KINDS = ("close_margin", "near_tau", "below_tau", "flow_disagrees", "short_track", "interpolated", "class_change")
+
+#: Raw doubts up to this are the doubt; above, they are squeezed below 1 (module docstring).
+_KNEE = 0.8
 
 
 @dataclass(frozen=True)
@@ -119,7 +132,7 @@ def review_list(
             by_uid.setdefault(link.uid, []).append(link)
     entries = []
     for uid, track_links in by_uid.items():
-        entries += _link_entries(ids[uid], track_links, config.tau, rules)
+        entries += _link_entries(ids[uid], track_links, config, rules)
     few = min(rules.few_frames, len(tracked))
     for info in tracked.tracks:
         entries += _short_track(info, few)
@@ -128,25 +141,39 @@ def review_list(
     for track in tracks:
         if track.uid in ids:
             entries += _class_changes(track, infos[ids[track.uid]])
-    return sorted(entries, key=lambda e: (-e["doubt"], e["frame"], e["track"], e["kind"]))
+    return [entry for _, entry in sorted(entries, key=lambda item: item[0])]
 
 
-def _entry(kind: str, track: int, frame: int, doubt: float, message: str, **detail: float) -> dict[str, Any]:
-    return {
+def doubt_of(raw: float) -> float:
+    """The doubt of a raw doubt ``raw >= 0``: itself up to 0.8, then squeezed below 1 (order kept)."""
+    raw = max(float(raw), 0.0)
+    over, room = raw - _KNEE, 1 - _KNEE
+    return raw if over <= 0 else _KNEE + room * over / (over + room)
+
+
+def _entry(kind: str, track: int, frame: int, raw: float, message: str, **detail: float) -> tuple[tuple, dict]:
+    """An entry and its sort key: worst doubt, then the numbers (a lower affinity, then a longer run
+    of links or frames), then frame, track and kind."""
+    entry = {
         "kind": kind,
         "track": int(track),
         "frame": int(frame),
-        "doubt": round(min(max(float(doubt), 0.0), 1.0), 4),
+        "doubt": round(doubt_of(raw), 4),
         "message": message,
         "detail": {k: v if isinstance(v, int) else round(float(v), 4) for k, v in detail.items()},
     }
+    longer = detail.get("links", detail.get("frames", 0)) if kind != "short_track" else -detail.get("frames", 0)
+    key = (-entry["doubt"], -round(float(raw), 6), detail.get("affinity", 1.0), -longer, frame, track, kind)
+    return key, entry
 
 
-#: A link rule: ``(link, tau, rules)`` -> ``(doubt, message, detail)`` when it flags the link, else None.
-LinkRule = Callable[[Link, float, ReviewRules], tuple[float, str, dict[str, float]] | None]
+#: What a link rule says of a flagged link: ``(raw doubt, message, detail)``.
+Flag = tuple[float, str, dict[str, float]]
+#: A link rule: ``(link, config, rules)`` -> its :data:`Flag` when it flags the link, else None.
+LinkRule = Callable[[Link, TrackerConfig, ReviewRules], Flag | None]
 
 
-def _close_margin(link: Link, tau: float, rules: ReviewRules) -> tuple[float, str, dict[str, float]] | None:
+def _close_margin(link: Link, config: TrackerConfig, rules: ReviewRules) -> Flag | None:
     margin = link.affinity - link.runner_up
     if link.runner_up <= 0 or margin >= rules.margin:
         return None
@@ -156,14 +183,25 @@ def _close_margin(link: Link, tau: float, rules: ReviewRules) -> tuple[float, st
     return 1.0 - margin / rules.margin, message, {"affinity": link.affinity, "runner_up": link.runner_up}
 
 
-def _near_tau(link: Link, tau: float, rules: ReviewRules) -> tuple[float, str, dict[str, float]] | None:
-    above = link.affinity - tau
-    if above >= rules.near_tau:
+def _near_tau(link: Link, config: TrackerConfig, rules: ReviewRules) -> Flag | None:
+    above = link.affinity - config.tau
+    if not 0 <= above < rules.near_tau:
         return None
-    return 1.0 - above / rules.near_tau, f"linked at {link.affinity:.2f}, tau {tau:.2f}", {"affinity": link.affinity}
+    message = f"linked at {link.affinity:.2f}, {above:.2f} above tau {config.tau:.2f}"
+    return 1.0 - above / rules.near_tau, message, {"affinity": link.affinity}
 
 
-def _flow_disagrees(link: Link, tau: float, rules: ReviewRules) -> tuple[float, str, dict[str, float]] | None:
+def _below_tau(link: Link, config: TrackerConfig, rules: ReviewRules) -> Flag | None:
+    tau, floor = config.tau, min(config.tau_leftover, config.tau)
+    if link.affinity >= tau:
+        return None
+    message = f"linked at {link.affinity:.2f}, below tau {tau:.2f}: by the leftover round (tau_leftover {floor:.2f})"
+    depth = (tau - link.affinity) / max(tau - floor, 1e-9)
+    return 0.5 + 0.5 * min(depth, 1.0), message, {"affinity": link.affinity, "tau_leftover": floor}
+
+
+def _flow_disagrees(link: Link, config: TrackerConfig, rules: ReviewRules) -> Flag | None:
+    tau = config.tau
     if link.flow > tau:
         return None
     message = f"the flow-warped mask scores {link.flow:.2f}, tau {tau:.2f}: a motion cue linked at {link.affinity:.2f}"
@@ -173,15 +211,16 @@ def _flow_disagrees(link: Link, tau: float, rules: ReviewRules) -> tuple[float, 
 _LINK_RULES: dict[str, LinkRule] = {
     "close_margin": _close_margin,
     "near_tau": _near_tau,
+    "below_tau": _below_tau,
     "flow_disagrees": _flow_disagrees,
 }
 
 
-def _link_entries(track: int, links: Sequence[Link], tau: float, rules: ReviewRules) -> list[dict[str, Any]]:
+def _link_entries(track: int, links: Sequence[Link], config: TrackerConfig, rules: ReviewRules) -> list[tuple]:
     """The link rules' entries of one track: one per run of consecutive flagged links, at its worst."""
     out = []
     for kind, rule in _LINK_RULES.items():
-        flagged = [(link, rule(link, tau, rules)) for link in links]
+        flagged = [(link, rule(link, config, rules)) for link in links]
         for is_flagged, group in itertools.groupby(flagged, key=lambda item: item[1] is not None):
             if not is_flagged:
                 continue
@@ -190,11 +229,11 @@ def _link_entries(track: int, links: Sequence[Link], tau: float, rules: ReviewRu
             first, last = run[0][0].frame, run[-1][0].frame
             if len(run) > 1:
                 message += f" ({len(run)} links in a row, frames {first}-{last})"
-            out.append(_entry(kind, track, worst.frame, doubt, message, **detail, tau=tau, links=len(run)))
+            out.append(_entry(kind, track, worst.frame, doubt, message, **detail, tau=config.tau, links=len(run)))
     return out
 
 
-def _short_track(info: TrackInfo, few: int) -> list[dict[str, Any]]:
+def _short_track(info: TrackInfo, few: int) -> list[tuple]:
     frames = sorted(info.observed + info.interpolated)
     if len(frames) >= few:
         return []
@@ -202,7 +241,7 @@ def _short_track(info: TrackInfo, few: int) -> list[dict[str, Any]]:
     return [_entry("short_track", info.track_id, frames[0], (few - len(frames)) / few, message, frames=len(frames))]
 
 
-def _interpolated(info: TrackInfo, max_lost: int) -> list[dict[str, Any]]:
+def _interpolated(info: TrackInfo, max_lost: int) -> list[tuple]:
     out = []
     for t0, t1 in zip(info.observed, info.observed[1:]):
         written = [t for t in info.interpolated if t0 < t < t1]
@@ -214,7 +253,7 @@ def _interpolated(info: TrackInfo, max_lost: int) -> list[dict[str, Any]]:
     return out
 
 
-def _class_changes(track: Track, info: TrackInfo) -> list[dict[str, Any]]:
+def _class_changes(track: Track, info: TrackInfo) -> list[tuple]:
     """An entry for each run of consecutive observations detected as one category other than the track's."""
     observed = [(t, obs.category) for t, obs in sorted(track.observations.items())]
     share = sum(c != info.category_id for _, c in observed) / len(observed)

@@ -100,7 +100,8 @@ def _has_type(value: Any, kind: type) -> bool:
 
 
 def review_entries(manifest_path: Path, sequence: Mapping[str, Any], name: str, n_frames: int) -> list[dict] | None:
-    """The review list of a sequence, checked and sorted worst doubt first (ties: by frame, track);
+    """The review list of a sequence, checked and sorted worst doubt first (ties: in the list's order,
+    which the tracker gives by the numbers behind the doubts);
     None when the manifest has none for it (a run from before review lists existed).
 
     Args:
@@ -138,7 +139,7 @@ def review_entries(manifest_path: Path, sequence: Mapping[str, Any], name: str, 
             raise ValueError(f"{where}[{i}]: field 'detail' must be an object, got {detail!r}")
         item["detail"] = {str(k): v for k, v in detail.items() if _is_number(v)}
         out.append(item)
-    return sorted(out, key=lambda e: (-e["doubt"], e["frame"], e["track"]))
+    return sorted(out, key=lambda e: -e["doubt"])  # stable: equal doubts keep the list's order (by their numbers)
 
 
 def _hex(rgb: tuple[int, int, int]) -> str:
