@@ -242,3 +242,20 @@ def test_equal_doubts_are_ordered_by_the_numbers():
     flow = [e for e in review if e["kind"] == "flow_disagrees"]
     assert len({e["doubt"] for e in flow}) == 1
     assert [e["track"] for e in flow] == [2, 3, 1]
+
+
+def test_fragment_a_track_that_starts_where_another_was_lost():
+    # A car hidden for 13 frames (more than max_lost 10) comes back as a second track.
+    scene = Scene(frames=30, boxes=[Box(CAR, x=5, y=10, w=30, h=16, vx=1)])
+    hidden = range(8, 21)
+    dets = [scene.detections(t, {0} if t in hidden else set()) for t in range(scene.frames)]
+    tracked, review = review_of(scene, detections=dets)
+    assert len(tracked.tracks) == 2
+    entry = only(review, "fragment")
+    later = next(i for i in tracked.tracks if min(i.observed) == 21)
+    earlier = next(i for i in tracked.tracks if i is not later)
+    assert (entry["track"], entry["frame"]) == (later.track_id, 21)
+    assert entry["detail"]["after"] == earlier.track_id and entry["detail"]["gap"] == 21 - 7
+    # 14 frames at 1 px a frame, in sizes of sqrt(30 * 16) pixels
+    assert entry["detail"]["distance"] == pytest.approx(14 / (30 * 16) ** 0.5, abs=0.02)
+    assert entry["doubt"] == pytest.approx(1 - entry["detail"]["distance"] / 3, abs=1e-3)

@@ -26,15 +26,20 @@ best competing affinity, ``f``: the flow cue's score, ``tau`` the link threshold
 - ``interpolated``: each gap between two observations of a track in which interpolated masks were
   written. Doubt ``gap / max_lost`` (``gap`` frames; the longest gap the tracker bridges is
   ``max_lost``), at the gap's first written frame.
+- ``fragment``: a track that starts after frame 0 near where a track of its class was last seen,
+  at most ``3 * max_lost`` frames before (one object whose track was lost for longer than the
+  tracker bridges, and came back as another). With ``d`` the distance of the two masks' centroids
+  in object sizes (the square root of the larger area), listed when ``d < fragment_gate``; raw
+  doubt ``1 - d / fragment_gate``.
 - ``class_change``: each run of a track's observations detected as another category than the
   track's (a car seen as a truck). Raw doubt ``2 * share``, with ``share`` the fraction of the
   track's observations that disagree with its category (a 50/50 track is 1).
 
 A raw doubt ``x`` is the entry's ``doubt`` up to 0.8; above, it is ``0.8 + 0.2 * (x - 0.8) / (x - 0.6)``
 (1 reads 0.9, 2 reads 0.971), which keeps their order and stays below 1, so that raw doubts of 1
-and more (a runner-up that beat the link, a flow score of 0) do not all read 1.00. The entry's ``detail`` holds the
-numbers behind it; entries of equal doubt are ordered by them (a lower winning affinity, then a
-longer run of flagged links or frames, first).
+and more (a runner-up that beat the link, a flow score of 0) do not all read 1.00. The entry's
+``detail`` holds the numbers behind it; entries of equal doubt are ordered by them (a lower
+winning affinity, then a longer run of flagged links or frames, first).
 
 The four link rules report each run of consecutive flagged links of a track once, at its worst
 link (the earliest on a tie), with the run's length in ``detail`` (``links``) and its first and
@@ -54,6 +59,8 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from vis_annotate.classes import COCO_NAMES
 from vis_annotate.instances import TrackedSequence, TrackInfo
 from vis_annotate.track_config import TrackerConfig
@@ -63,7 +70,16 @@ if TYPE_CHECKING:
 
 __all__ = ["KINDS", "Link", "ReviewRules", "review_list"]
 
-KINDS = ("close_margin", "near_tau", "below_tau", "flow_disagrees", "short_track", "interpolated", "class_change")
+KINDS = (
+    "close_margin",
+    "near_tau",
+    "below_tau",
+    "flow_disagrees",
+    "short_track",
+    "interpolated",
+    "fragment",
+    "class_change",
+)
 
 #: Raw doubts up to this are the doubt; above, they are squeezed below 1 (module docstring).
 _KNEE = 0.8
@@ -98,11 +114,14 @@ class ReviewRules:
         margin: a link whose runner-up is within this much affinity is ``close_margin``.
         near_tau: a link within this much above ``tau`` is ``near_tau``.
         few_frames: a track shorter than this many frames is ``short_track``.
+        fragment_gate: a track starting within this many object sizes of where another was last
+            seen is a ``fragment``.
     """
 
     margin: float = 0.1
     near_tau: float = 0.1
     few_frames: int = 5
+    fragment_gate: float = 3.0
 
 
 def review_list(
@@ -137,6 +156,7 @@ def review_list(
     for info in tracked.tracks:
         entries += _short_track(info, few)
         entries += _interpolated(info, config.max_lost)
+    entries += _fragments([track for track in tracks if track.uid in ids], ids, config.max_lost, rules)
     infos = {info.track_id: info for info in tracked.tracks}
     for track in tracks:
         if track.uid in ids:
@@ -250,6 +270,37 @@ def _interpolated(info: TrackInfo, max_lost: int) -> list[tuple]:
             message = f"{len(written)} of the {gap} frames between observations {t0} and {t1} interpolated"
             detail = {"gap": gap, "written": len(written), "seen": t0, "seen_again": t1}
             out.append(_entry("interpolated", info.track_id, written[0], gap / max(max_lost, 1), message, **detail))
+    return out
+
+
+def _fragments(tracks: Sequence[Track], ids: Mapping[int, int], max_lost: int, rules: ReviewRules) -> list[tuple]:
+    """A ``fragment`` entry for each written track that starts near where another of its class was
+    last seen, shortly before."""
+    out = []
+    for later in tracks:
+        start = min(later.observations)
+        if start == 0:
+            continue
+        first = later.observations[start].mask
+        best = None
+        for earlier in tracks:
+            end = max(earlier.observations)
+            if earlier is later or earlier.group != later.group or not 0 < start - end <= 3 * max(max_lost, 1):
+                continue
+            last = earlier.observations[end].mask
+            size = max(last.area, first.area, 1) ** 0.5
+            d = float(np.linalg.norm(last.centroid() - first.centroid())) / size
+            if best is None or d < best[0]:
+                best = (d, earlier, end)
+        if best is None or best[0] >= rules.fragment_gate:
+            continue
+        d, earlier, end = best
+        message = (
+            f"starts at frame {start}, {start - end} frame(s) after track {ids[earlier.uid]} was last seen "
+            f"{d:.1f} object sizes away: one object in two tracks?"
+        )
+        detail = {"after": ids[earlier.uid], "gap": start - end, "distance": d}
+        out.append(_entry("fragment", ids[later.uid], start, 1 - d / rules.fragment_gate, message, **detail))
     return out
 
 

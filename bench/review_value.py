@@ -1,0 +1,410 @@
+"""What the review list is worth: a user who fixes its top entries, on synthetic sets whose truth is known.
+
+For each preset and seed, a synthetic set is generated (cached under --work) and errors are planted
+in its detections before `vis-annotate run` sees them:
+
+- ``class flip``: a car's detections in the first 60% of its frames say truck (the track's COCO
+  category comes out wrong in youtube_vis.json; KITTI-MOTS calls both car);
+- ``fragment``: an object's detections vanish for ``max_lost + 3`` frames in its middle (an
+  occlusion longer than the tracker bridges: it comes back as a new track).
+
+Id swaps are not planted (detections carry no ids): those counted are the ones the tracker makes
+at the sets' crossings, found against the truth. After the run, the tracker's output is compared
+with the ground truth (a track's mask matches a true object at IoU >= 0.5), which lists the errors
+that are left: ``swap`` (a track that changes object), ``fragment`` (a true object split over
+tracks that do not overlap in time: each piece after the first), ``class`` (a track whose COCO
+category is not its object's) and ``false`` (a track that matches no object in most frames).
+
+Then a user goes down each sequence's review list, worst first, and for each entry looks at the
+truth around the entry's track and frame and makes the right edit: ``swap`` with the track that has
+its object from the switch on (or ``split`` there, and ``merge`` the new part into the track its
+object had before), ``merge`` a fragment into the earlier piece of its object, ``set_class`` to its
+object's category, ``delete_track`` a false track; ``accept`` when nothing is wrong there. The edits
+of the top k entries of every sequence go into one edit file, applied with `vis-annotate fix` to a
+copy of the output, and scored with TrackEval. Printed: AssA / IDF1 / HOTA before any fix and after
+the top k; the errors left, and how many of them the top k entries point at (an entry points at an
+error when it names one of its tracks within 3 frames of it; a class error at any frame of the
+track).
+
+    python bench/review_value.py --work /tmp/review-value
+    python bench/review_value.py --presets driving --seeds 3 4 --frames 40
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+from pycocotools.coco import COCO
+
+from vis_annotate.config import resolve_config
+from vis_annotate.evaluate import evaluate_mots
+from vis_annotate.fix import EditError, fix, parse_edits
+from vis_annotate.fix.sequence import read_sequence
+from vis_annotate.runner import run
+from vis_annotate.synth import generate
+from vis_annotate.writers.mots import read_mots
+
+CAR, TRUCK = 3, 8
+WINDOW = 5  # frames a user looks at on each side of an entry
+NEAR = 3  # an entry points at an error within this many frames
+
+
+# ---------- the set, its planted errors and the run ----------
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    inter = np.logical_and(a, b).sum()
+    return float(inter / max(np.logical_or(a, b).sum(), 1))
+
+
+def truth(data: Path, name: str) -> dict[int, dict[int, tuple[np.ndarray, int]]]:
+    """Frame -> true object id -> (mask, KITTI-MOTS class), from gt/<seq>.txt."""
+    out: dict[int, dict[int, tuple[np.ndarray, int]]] = {}
+    for obj in read_mots(data / "gt" / f"{name}.txt"):
+        out.setdefault(obj.frame, {})[obj.track_id] = (obj.mask(), obj.class_id)
+    return out
+
+
+def plant(data: Path, max_lost: int, seed: int) -> dict:
+    """Plant a class flip and a fragment per sequence into ``data/detections.json`` (the original
+    kept as detections-original.json); returns what was planted and each object's true category."""
+    original = data / "detections-original.json"
+    if not original.is_file():
+        shutil.copy(data / "detections.json", original)
+    coco = COCO(str(original))
+    rng = np.random.default_rng(seed)
+    doc = json.loads(original.read_text())
+    by_image = {img["id"]: img for img in doc["images"]}
+    names = sorted({img["file_name"].split("/")[0] for img in doc["images"]})
+    stems = {n: sorted(i["file_name"] for i in doc["images"] if i["file_name"].startswith(n + "/")) for n in names}
+    drop, recategorise = set(), {}
+    planted: dict = {"errors": [], "categories": {}}
+    for name in names:
+        gt = truth(data, name)
+        owner: dict[int, int] = {}  # annotation id -> true object
+        frames_of: dict[int, list[int]] = {}
+        cats: dict[int, Counter] = {}
+        for ann in doc["annotations"]:
+            image = by_image[ann["image_id"]]
+            if not image["file_name"].startswith(name + "/"):
+                continue
+            t = stems[name].index(image["file_name"])
+            mask = coco.annToMask(coco.anns[ann["id"]]).astype(bool)
+            best = max(((g, _iou(mask, m)) for g, (m, _) in gt.get(t, {}).items()), key=lambda x: x[1], default=None)
+            if best and best[1] >= 0.5:
+                owner[ann["id"]] = best[0]
+                frames_of.setdefault(best[0], []).append(t)
+                cats.setdefault(best[0], Counter())[ann["category_id"]] += 1
+        planted["categories"][name] = {str(g): c.most_common(1)[0][0] for g, c in cats.items()}
+        long_ = sorted(g for g, f in frames_of.items() if len(set(f)) >= max_lost + 13)
+        cars = [g for g in long_ if cats[g].most_common(1)[0][0] == CAR]
+        chosen = list(rng.permutation(long_))
+        if cars:
+            flip = int(rng.choice(cars))
+            frames = sorted(set(frames_of[flip]))
+            cut = frames[int(0.6 * len(frames))]
+            for aid, g in owner.items():
+                if g == flip and stems[name].index(by_image[coco.anns[aid]["image_id"]]["file_name"]) < cut:
+                    recategorise[aid] = TRUCK
+            planted["errors"].append({"kind": "class flip", "sequence": name, "object": flip, "frame": frames[0]})
+            chosen = [g for g in chosen if g != flip]
+        if chosen:
+            frag = int(chosen[0])
+            frames = sorted(set(frames_of[frag]))
+            start = frames[len(frames) // 2 - (max_lost + 3) // 2]
+            gap = set(range(start, start + max_lost + 3))
+            for aid, g in owner.items():
+                if g == frag and stems[name].index(by_image[coco.anns[aid]["image_id"]]["file_name"]) in gap:
+                    drop.add(aid)
+            planted["errors"].append({"kind": "fragment", "sequence": name, "object": frag, "frame": max(gap) + 1})
+    doc["annotations"] = [
+        {**a, "category_id": recategorise.get(a["id"], a["category_id"])}
+        for a in doc["annotations"]
+        if a["id"] not in drop
+    ]
+    (data / "detections.json").write_text(json.dumps(doc))
+    (data / "planted.json").write_text(json.dumps(planted, indent=1))
+    return planted
+
+
+def prepared(work: Path, preset: str, seed: int, args: argparse.Namespace) -> tuple[Path, Path, dict]:
+    """The set (generated, errors planted) and its annotated output; cached under ``work``."""
+    data, out = work / f"{preset}-{seed}", work / f"{preset}-{seed}-out"
+    marker = data / "planted.json"
+    cfg = resolve_config("synthetic", data / "input", out, detections=str(data / "detections.json"))
+    if not marker.is_file():
+        generate(data, preset=preset, sequences=args.sequences, frames=args.frames, height=args.height,
+                 width=args.width, seed=seed, overwrite=True)  # fmt: skip
+        plant(data, cfg.tracker.max_lost, seed)
+    planted = json.loads(marker.read_text())
+    summary = run(cfg, progress=False)
+    assert summary.merged, summary
+    return data, out, planted
+
+
+# ---------- the truth about the output ----------
+
+
+class Judge:
+    """What the truth says of one sequence's output tracks."""
+
+    def __init__(self, data: Path, out: Path, name: str, categories: dict[str, int]):
+        self.out = out
+        self.seq = read_sequence(out, name)
+        self.gt = truth(data, name)
+        self.categories = {int(g): c for g, c in categories.items()}
+        self.obj: dict[int, dict[int, int]] = {}  # track -> frame -> true object (0: none)
+        for tid, track in self.seq.tracks.items():
+            frames = {}
+            for t, cell in track.cells.items():
+                mask = cell.mask.full()
+                best = max(((g, _iou(mask, m)) for g, (m, _) in self.gt.get(t, {}).items()), key=lambda x: x[1],
+                           default=(0, 0.0))  # fmt: skip
+                frames[t] = best[0] if best[1] >= 0.5 else 0
+            self.obj[tid] = frames
+
+    def major(self, tid: int, lo: int = -(10**9), hi: int = 10**9) -> int:
+        """The true object of most of the track's frames in [lo, hi] (0: none)."""
+        votes = Counter(g for t, g in self.obj[tid].items() if lo <= t <= hi)
+        return votes.most_common(1)[0][0] if votes else 0
+
+    def switches(self, tid: int) -> list[tuple[int, int, int]]:
+        """(frame, object before, object after) where the track changes from one true object to another."""
+        out, last = [], 0
+        for t in sorted(self.obj[tid]):
+            g = self.obj[tid][t]
+            if g and last and g != last:
+                out.append((t, last, g))
+            if g:
+                last = g
+        return out
+
+    def errors(self) -> list[dict]:
+        """The errors left in the output (module docstring), each with its tracks and frame."""
+        out = []
+        pieces: dict[int, list[tuple[int, int, int]]] = {}
+        for tid, frames in self.obj.items():
+            matched = [g for g in frames.values() if g]
+            if len(matched) * 2 < len(frames):
+                out.append({"kind": "false", "tracks": [tid], "frame": min(frames)})
+                continue
+            for t, _, _ in self.switches(tid):
+                out.append({"kind": "swap", "tracks": [tid], "frame": t})
+            g = self.major(tid)
+            true = self.categories.get(g)
+            if true is not None and self.seq.tracks[tid].category != true:
+                out.append({"kind": "class", "tracks": [tid], "frame": None})
+            for obj in set(matched):
+                span = [t for t, x in frames.items() if x == obj]
+                if len(span) >= 2:
+                    pieces.setdefault(obj, []).append((min(span), max(span), tid))
+        for g, spans in pieces.items():
+            spans.sort()
+            for (a0, a1, ta), (b0, b1, tb) in zip(spans, spans[1:]):
+                if b0 > a1:
+                    out.append({"kind": "fragment", "tracks": [ta, tb], "frame": b0})
+        return out
+
+    def edits(self, entry: dict, new_id: list[int]) -> list[dict]:
+        """The edits a user who sees the truth makes for one review entry (module docstring)."""
+        tid, f, name = entry["track"], entry["frame"], self.seq.name
+        if tid not in self.obj:
+            return []
+        frames = self.obj[tid]
+        matched = [g for g in frames.values() if g]
+        if len(matched) * 2 < len(frames):
+            return [{"op": "delete_track", "sequence": name, "track": tid}]
+        out = []
+        near = [s for s in self.switches(tid) if abs(s[0] - f) <= WINDOW]
+        if near:
+            t, before, after = near[0]
+            partner = next(
+                (o for o in self.obj if o != tid and self.major(o, t - WINDOW, t - 1) == after
+                 and self.major(o, t, t + WINDOW) == before),
+                None,
+            )  # fmt: skip
+            if partner is not None:
+                out.append({"op": "swap", "sequence": name, "track": tid, "with": partner, "from": t})
+            else:
+                new_id[0] += 1
+                out.append({"op": "split", "sequence": name, "track": tid, "frame": t, "new_track": new_id[0]})
+                earlier = next(
+                    (o for o in self.obj if o != tid and self.major(o) == after and max(self.obj[o]) < t), None
+                )
+                if earlier is not None:
+                    out.append({"op": "merge", "sequence": name, "track": new_id[0], "into": earlier})
+            return out
+        g = self.major(tid)
+        others = [o for o in self.obj if o != tid and self.major(o) == g and not set(self.obj[o]) & set(frames)]
+        if others:  # its object's other piece: the nearest in time
+            other = min(others, key=lambda o: min(abs(a - b) for a in self.obj[o] for b in frames))
+            first, second = sorted((other, tid), key=lambda o: min(self.obj[o]))
+            out.append({"op": "merge", "sequence": name, "track": second, "into": first})
+        true = self.categories.get(g)
+        if true is not None and self.seq.tracks[tid].category != true:
+            out.append({"op": "set_class", "sequence": name, "track": tid, "category": true})
+        if not out:
+            out.append({"op": "accept", "sequence": name, "track": tid, "frame": f, "kind": entry["kind"]})
+        return out
+
+
+def order_before(review: list[dict]) -> list[dict]:
+    """The list as the review rules before this benchmark ordered it: no ``fragment`` rule, every
+    link below tau a ``near_tau`` of doubt 1, doubts clipped at 1 and ties by frame, track, kind."""
+
+    def old(entry: dict) -> float:
+        if entry["kind"] == "below_tau":
+            return 1.0
+        d = entry["doubt"]
+        if d <= 0.8:
+            return d
+        u = (d - 0.8) / 0.2
+        return min(1.0, 0.8 + 0.2 * u / (1 - u))
+
+    kept = [e for e in review if e["kind"] != "fragment"]
+    return sorted(kept, key=lambda e: (-round(old(e), 4), e["frame"], e["track"], e["kind"]))
+
+
+ORDERS = {"listed": lambda review: review, "before": order_before}
+
+
+def points_at(entry: dict, error: dict) -> bool:
+    if entry["track"] not in error["tracks"]:
+        return False
+    return error["frame"] is None or abs(entry["frame"] - error["frame"]) <= NEAR
+
+
+# ---------- the user and the scores ----------
+
+
+def user_edits(judges: dict[str, Judge], reviews: dict[str, list[dict]], k: int) -> list[dict]:
+    """The edits of the top k entries of every sequence, each kept only if it still applies."""
+    kept = []
+    for name, judge in judges.items():
+        model = read_sequence(judge.out, name)
+        new_id = [max(judge.obj, default=0) + 100]
+        done = set()
+        for entry in reviews[name][:k]:
+            for raw in judge.edits(entry, new_id):
+                key = json.dumps({k_: v for k_, v in raw.items() if k_ != "new_track"}, sort_keys=True)
+                if key in done:
+                    continue
+                doc = {"format": "vis-annotate-edits", "version": 1, "edits": [raw]}
+                edit = parse_edits(json.dumps(doc).encode()).edits[0]
+                try:
+                    model.apply(edit, "user")
+                except EditError:
+                    continue  # an earlier edit already changed what this one would
+                done.add(key)
+                kept.append(raw)
+    return kept
+
+
+def scored(data: Path, out: Path, edits: list[dict], scratch: Path) -> dict:
+    """TrackEval's class average after applying ``edits`` to a copy of ``out``."""
+    shutil.rmtree(scratch, ignore_errors=True)
+    scratch.mkdir(parents=True)
+    for sub in ("instances", "segmentation", "mots", ".state"):
+        shutil.copytree(out / sub, scratch / sub)
+    shutil.copy(out / "manifest.json", scratch / "manifest.json")
+    if edits:
+        path = scratch / "edits.json"
+        path.write_text(json.dumps({"format": "vis-annotate-edits", "version": 1, "edits": edits}))
+        fix(scratch, path, viewer=False)
+    return evaluate_mots(data / "gt", scratch / "mots")["average"]
+
+
+def class_errors(data: Path, scratch: Path, planted: dict) -> int:
+    """Tracks whose COCO category is not their object's, in ``scratch`` after the edits."""
+    count = 0
+    for name in planted["categories"]:
+        judge = Judge(data, scratch, name, planted["categories"][name])
+        count += sum(e["kind"] == "class" for e in judge.errors())
+    return count
+
+
+def evaluate_set(preset: str, seed: int, args: argparse.Namespace) -> list[dict]:
+    """One row per order of the review list: the scores and errors found after the top k."""
+    data, out, planted = prepared(args.work, preset, seed, args)
+    manifest = json.loads((out / "manifest.json").read_text())
+    listed = {n: manifest["sequences"][n]["review"] for n in planted["categories"]}
+    judges = {n: Judge(data, out, n, planted["categories"][n]) for n in planted["categories"]}
+    errors = {n: j.errors() for n, j in judges.items()}
+    by_kind = Counter(e["kind"] for errs in errors.values() for e in errs)
+    scratch = args.work / f"{preset}-{seed}-fix"
+    rows = []
+    for order in args.orders:
+        reviews = {n: ORDERS[order](r) for n, r in listed.items()}
+        row = {"preset": preset, "seed": seed, "order": order, "entries": sum(map(len, reviews.values())),
+               "errors": dict(by_kind), "planted": planted["errors"], "k": {}}  # fmt: skip
+        for k in [0, *args.ks]:
+            edits = user_edits(judges, reviews, k)
+            avg = scored(data, out, edits, scratch)
+            found = Counter(
+                e["kind"] for n, errs in errors.items() for e in errs if any(points_at(x, e) for x in reviews[n][:k])
+            )
+            row["k"][k] = {
+                "AssA": avg["AssA"], "IDF1": avg["IDF1"], "HOTA": avg["HOTA"], "edits": len(edits),
+                "found": dict(found), "class_errors": class_errors(data, scratch, planted),
+            }  # fmt: skip
+        rows.append(row)
+    return rows
+
+
+def table(rows: list[dict], ks: list[int]) -> str:
+    """The markdown table: per preset and order, the mean scores over the seeds and the errors found."""
+    kinds = ("swap", "fragment", "class", "false")
+    header = ["set (seeds)", "order", "k", "edits", "AssA", "IDF1", "HOTA"] + [f"{k} found / left" for k in kinds]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["preset"], row["order"]), []).append(row)
+    for (preset, order), mine in groups.items():
+        total: Counter = Counter()
+        for r in mine:
+            total.update(r["errors"])
+        seeds = " ".join(str(r["seed"]) for r in mine)
+        for k in [0, *ks]:
+            cells = [f"{preset} ({seeds})", order, str(k), str(sum(r["k"][k]["edits"] for r in mine))]
+            cells += [f"{np.mean([r['k'][k][key] for r in mine]):.3f}" for key in ("AssA", "IDF1", "HOTA")]
+            cells += [f"{sum(r['k'][k]['found'].get(kind, 0) for r in mine)} / {total.get(kind, 0)}" for kind in kinds]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--work", type=Path, default=Path("/tmp/review-value"))
+    p.add_argument("--presets", nargs="+", default=["driving"])
+    p.add_argument("--seeds", nargs="+", type=int, default=[1, 2])
+    p.add_argument("--ks", nargs="+", type=int, default=[5, 10, 20])
+    p.add_argument("--sequences", type=int, default=2)
+    p.add_argument("--frames", type=int, default=40)
+    p.add_argument("--height", type=int, default=128)
+    p.add_argument("--width", type=int, default=416)
+    p.add_argument("--orders", nargs="+", default=["listed"], choices=list(ORDERS),
+                   help="listed: the review list as the run wrote it; before: as the rules before ordered it")
+    p.add_argument("--json", type=Path, help="also write the rows here")
+    args = p.parse_args()
+
+    rows = []
+    for preset in args.presets:
+        for seed in args.seeds:
+            t0 = time.perf_counter()
+            for row in evaluate_set(preset, seed, args):
+                rows.append(row)
+                print(json.dumps(row), f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    print()
+    print(table(rows, args.ks))
+
+
+if __name__ == "__main__":
+    main()
