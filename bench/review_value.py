@@ -155,19 +155,32 @@ class Judge:
     """What the truth says of one sequence's output tracks."""
 
     def __init__(self, data: Path, out: Path, name: str, categories: dict[str, int]):
-        self.out = out
-        self.seq = read_sequence(out, name)
+        self.seq = read_sequence(out, name)  # the tracks as the user's edits leave them
         self.gt = truth(data, name)
         self.categories = {int(g): c for g, c in categories.items()}
-        self.obj: dict[int, dict[int, int]] = {}  # track -> frame -> true object (0: none)
+        self.truth_of: dict[tuple[int, int], int] = {}  # (track before the edits, frame) -> true object
         for tid, track in self.seq.tracks.items():
-            frames = {}
             for t, cell in track.cells.items():
                 mask = cell.mask.full()
                 best = max(((g, _iou(mask, m)) for g, (m, _) in self.gt.get(t, {}).items()), key=lambda x: x[1],
                            default=(0, 0.0))  # fmt: skip
-                frames[t] = best[0] if best[1] >= 0.5 else 0
-            self.obj[tid] = frames
+                self.truth_of[(tid, t)] = best[0] if best[1] >= 0.5 else 0
+        self.refresh()
+
+    def refresh(self) -> None:
+        """``obj``: track -> frame -> true object (0: none), for the tracks as they are now."""
+        self.obj = {
+            tid: {t: self.truth_of[(c.origin, t)] for t, c in track.cells.items()}
+            for tid, track in self.seq.tracks.items()
+        }
+
+    def now(self, track: int, frame: int) -> int | None:
+        """The id that holds, now, the mask track ``track`` had in ``frame`` before the edits."""
+        for tid, tr in self.seq.tracks.items():
+            cell = tr.cells.get(frame)
+            if cell is not None and cell.origin == track:
+                return tid
+        return None
 
     def major(self, tid: int, lo: int = -(10**9), hi: int = 10**9) -> int:
         """The true object of most of the track's frames in [lo, hi] (0: none)."""
@@ -212,9 +225,11 @@ class Judge:
         return out
 
     def edits(self, entry: dict, new_id: list[int]) -> list[dict]:
-        """The edits a user who sees the truth makes for one review entry (module docstring)."""
-        tid, f, name = entry["track"], entry["frame"], self.seq.name
-        if tid not in self.obj:
+        """The edits a user who sees the truth makes for one review entry (module docstring), on the
+        tracks as the edits before left them."""
+        f, name = entry["frame"], self.seq.name
+        tid = self.now(entry["track"], f)
+        if tid is None:
             return []
         frames = self.obj[tid]
         matched = [g for g in frames.values() if g]
@@ -224,6 +239,10 @@ class Judge:
         near = [s for s in self.switches(tid) if abs(s[0] - f) <= WINDOW]
         if near:
             t, before, after = near[0]
+            later = [s[0] for s in self.switches(tid) if s[0] > t]
+            stretch = [x for x in frames if t <= x < (later[0] if later else 10**9) and frames[x] == after]
+            if len(stretch) < 3:  # a blip: a mask or two of another object, not a switch
+                return [{"op": "delete_detection", "sequence": name, "track": tid, "frame": x} for x in stretch]
             partner = next(
                 (o for o in self.obj if o != tid and self.major(o, t - WINDOW, t - 1) == after
                  and self.major(o, t, t + WINDOW) == before),
@@ -232,13 +251,19 @@ class Judge:
             if partner is not None:
                 out.append({"op": "swap", "sequence": name, "track": tid, "with": partner, "from": t})
             else:
+                # Cut out the stretch of the other object (up to the track's next switch), and give
+                # it to the track its object had before, if one ended before it.
                 new_id[0] += 1
-                out.append({"op": "split", "sequence": name, "track": tid, "frame": t, "new_track": new_id[0]})
+                part = new_id[0]
+                out.append({"op": "split", "sequence": name, "track": tid, "frame": t, "new_track": part})
+                if later:
+                    new_id[0] += 1
+                    out.append({"op": "split", "sequence": name, "track": part, "frame": later[0], "new_track": new_id[0]})
                 earlier = next(
                     (o for o in self.obj if o != tid and self.major(o) == after and max(self.obj[o]) < t), None
                 )
                 if earlier is not None:
-                    out.append({"op": "merge", "sequence": name, "track": new_id[0], "into": earlier})
+                    out.append({"op": "merge", "sequence": name, "track": part, "into": earlier})
             return out
         g = self.major(tid)
         others = [o for o in self.obj if o != tid and self.major(o) == g and not set(self.obj[o]) & set(frames)]
@@ -283,26 +308,23 @@ def points_at(entry: dict, error: dict) -> bool:
 # ---------- the user and the scores ----------
 
 
-def user_edits(judges: dict[str, Judge], reviews: dict[str, list[dict]], k: int) -> list[dict]:
-    """The edits of the top k entries of every sequence, each kept only if it still applies."""
+def user_edits(data: Path, out: Path, planted: dict, reviews: dict[str, list[dict]], k: int) -> list[dict]:
+    """The edits of the top k entries of every sequence, each decided on the tracks as the edits
+    before it left them (ids as the edit file names them at that point)."""
     kept = []
-    for name, judge in judges.items():
-        model = read_sequence(judge.out, name)
-        new_id = [max(judge.obj, default=0) + 100]
-        done = set()
+    for name, categories in planted["categories"].items():
+        judge = Judge(data, out, name, categories)
         for entry in reviews[name][:k]:
+            new_id = [max(judge.seq.tracks, default=0)]
             for raw in judge.edits(entry, new_id):
-                key = json.dumps({k_: v for k_, v in raw.items() if k_ != "new_track"}, sort_keys=True)
-                if key in done:
-                    continue
                 doc = {"format": "vis-annotate-edits", "version": 1, "edits": [raw]}
                 edit = parse_edits(json.dumps(doc).encode()).edits[0]
                 try:
-                    model.apply(edit, "user")
+                    judge.seq.apply(edit, "user")
                 except EditError:
                     continue  # an earlier edit already changed what this one would
-                done.add(key)
                 kept.append(raw)
+            judge.refresh()
     return kept
 
 
@@ -344,7 +366,7 @@ def evaluate_set(preset: str, seed: int, args: argparse.Namespace) -> list[dict]
         row = {"preset": preset, "seed": seed, "order": order, "entries": sum(map(len, reviews.values())),
                "errors": dict(by_kind), "planted": planted["errors"], "k": {}}  # fmt: skip
         for k in [0, *args.ks]:
-            edits = user_edits(judges, reviews, k)
+            edits = user_edits(data, out, planted, reviews, k)
             avg = scored(data, out, edits, scratch)
             found = Counter(
                 e["kind"] for n, errs in errors.items() for e in errs if any(points_at(x, e) for x in reviews[n][:k])
