@@ -21,7 +21,7 @@ from vis_annotate.fix import apply as fix_apply
 from vis_annotate.runner import run
 from vis_annotate.synth import generate
 
-from tests.synth_runs import synth_config
+from synth_runs import synth_config
 
 FRAMES, H, W = 12, 96, 320
 SEQ = "seq0000"

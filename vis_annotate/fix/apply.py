@@ -47,7 +47,7 @@ from vis_annotate.fix.edits import EditError, EditFile, read_edits, tracks_diges
 from vis_annotate.fix.record import EDITS_LOG, applied_edits, edits_log
 from vis_annotate.fix.sequence import SequenceTracks, read_sequence
 from vis_annotate.instances import TrackedSequence
-from vis_annotate.lock import LockedError, acquire, wait_for
+from vis_annotate.run.lock import LockedError, acquire, wait_for
 from vis_annotate.writers.atomic import write_json
 from vis_annotate.writers.instadm import segmentation_stack, write_segmentation
 from vis_annotate.writers.instance_map import instance_map, read_instance_map, write_instance_map

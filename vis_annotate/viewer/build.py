@@ -37,21 +37,14 @@ import numpy as np
 
 from vis_annotate import __version__
 from vis_annotate.classes import COCO_NAMES, DEFAULT_CLASS_MAP
+from vis_annotate.dataset import SequenceFiles, dataset_sequences, map_sequences, progress_bar, read_manifest
 from vis_annotate.fix.edits import tracks_digest
-from vis_annotate.occlusion import non_occluded
-from vis_annotate.render import (
-    OCCLUDED_COLOR,
-    SequenceFiles,
-    class_name,
-    dataset_sequences,
-    flow_to_color,
-    map_sequences,
-    progress_bar,
-    read_manifest,
-)
+from vis_annotate.flow.occlusion import non_occluded
+from vis_annotate.render import OCCLUDED_COLOR, class_name, flow_to_color, sequence_flow_scale
 from vis_annotate.viewer.data import mask_polygons, read_tracks_file, review_entries, track_summaries
 from vis_annotate.writers.atomic import write_bytes
 from vis_annotate.writers.instadm import write_image
+from vis_annotate.writers.mots import split_object_id
 
 __all__ = ["VIEWER_DIR", "write_viewer"]
 
@@ -61,7 +54,9 @@ VIEWER_DIR = "viewer"
 # Bumped when the files written per sequence change, so that older folders are rebuilt.
 _FORMAT = 2  # 2: the tracks' digest (the base of an edit file) and the run's categories
 _STATIC = ("index.html", "assets/viewer.js", "assets/viewer.css")
-_CONFIG_SHOWN = ("dataset", "segmenter", "min_score", "flow", "occlusion", "tau", "max_lost", "min_hits")
+# The run's settings in the header: from the manifest's config, and from its "tracker" table.
+_CONFIG_SHOWN = ("dataset", "segmenter", "min_score", "flow", "occlusion")
+_TRACKER_SHOWN = ("tau", "max_lost", "min_hits")
 
 
 def _dir_name(name: str) -> str:
@@ -158,7 +153,7 @@ def _write_sequence(
             return cached["entry"]
     key_path.unlink(missing_ok=True)
     tracks_file = read_tracks_file(tracks_path, n)
-    flow_scale = files.flow_scale() if n > 1 else 1.0
+    flow_scale = sequence_flow_scale(files.forward_flows()) if n > 1 else 1.0
 
     seen: dict[int, set[int]] = {}
     classes: dict[int, int] = {}
@@ -173,9 +168,9 @@ def _write_sequence(
             raise ValueError(f"{files.path('image', t, '.jpg')}: size {rgb.shape[:2]} differs from the first frame's")
         instances = []
         for value in np.unique(ids[ids > 0]):
-            tid = int(value) % 1000
+            class_id, tid = split_object_id(int(value))
             seen.setdefault(tid, set()).add(t)
-            classes.setdefault(tid, int(value) // 1000)
+            classes.setdefault(tid, class_id)
             # Outlines within half a pixel of the frame as shown.
             instances.append([tid, mask_polygons(ids == value, tolerance=0.5 / scale)])
         frames.append(instances)
@@ -232,6 +227,13 @@ def _wheel_png(size: int = 64) -> bytes:
     if not ok:
         raise ValueError("OpenCV could not encode the flow legend as PNG")
     return buf.tobytes()
+
+
+def _shown_config(config: dict) -> dict:
+    """The settings the viewer's header shows, the tracker's among them (they sit under ``tracker``)."""
+    tracker = config.get("tracker") or {}
+    shown = {k: config[k] for k in _CONFIG_SHOWN if k in config}
+    return shown | {k: tracker[k] for k in _TRACKER_SHOWN if k in tracker}
 
 
 def _copy_static(viewer: Path) -> None:
@@ -291,7 +293,7 @@ def write_viewer(
         "path": str(root.resolve()),
         "written": (manifest or {}).get("written"),
         "viewer_version": __version__,
-        "config": {k: config[k] for k in _CONFIG_SHOWN if k in config},
+        "config": _shown_config(config),
         "totals": {
             "sequences": len(entries),
             "frames": sum(e["frames"] for e in entries),
