@@ -46,7 +46,7 @@ from vis_annotate.config import resolve_config
 from vis_annotate.evaluate import evaluate_mots
 from vis_annotate.fix import EditError, fix, parse_edits
 from vis_annotate.fix.sequence import read_sequence
-from vis_annotate.runner import run
+from vis_annotate.run.runner import run
 from vis_annotate.synth import generate
 from vis_annotate.writers.mots import read_mots
 
