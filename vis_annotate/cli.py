@@ -416,7 +416,10 @@ def view(out, port, max_width, jobs) -> None:
             f"cannot serve on {HOST}:{port} ({e.strerror or e}); choose another port with --serve PORT"
         ) from None
     with server:
-        click.echo(f"serving {index.parent} at http://{HOST}:{server.server_port}/ (Ctrl-C to stop)")
+        click.echo(
+            f"serving {index.parent} at http://{HOST}:{server.server_port}/ (Ctrl-C to stop); "
+            f"edits saved in the page go to {Path(out) / 'edits'}/"
+        )
         try:
             server.serve_forever()
         except KeyboardInterrupt:
