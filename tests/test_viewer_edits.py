@@ -209,3 +209,21 @@ def test_the_save_endpoint_checks_the_body_and_chooses_the_name(out, served):
         urllib.request.urlopen(request, timeout=5)
     assert err.value.code == 404
     assert len(list((out / "edits").iterdir())) == 2
+
+
+def test_review_panel_wraps_and_the_frame_zooms(browser, out):  # noqa: F811
+    # A long message without spaces must wrap inside the panel, not widen it.
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["sequences"][SEQ]["review"][0]["message"] = "x" * 400
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    write_viewer(out)
+    open_sequence(browser, (out / "viewer" / "index.html").resolve().as_uri() + f"#seq={SEQ}")
+    panel = "const c = document.querySelector('.review-col'); return [c.scrollWidth, c.clientWidth]"
+    scroll, client = browser.execute_script(panel)
+    assert scroll <= client
+    transform = "return document.getElementById('zoom').style.transform"
+    css(browser, "#btn-zoom-in")[0].click()
+    assert "scale(1.5)" in browser.execute_script(transform) and css(browser, "#zoom-level")[0].text == "150%"
+    css(browser, "#main")[0].click()
+    browser.switch_to.active_element.send_keys("0")
+    assert "scale(1)" in browser.execute_script(transform)
