@@ -181,22 +181,38 @@ def main(verbose: bool) -> None:
 @main.command(epilog=EXAMPLES)
 @_run_options
 @click.option("--jobs", type=int, default=1, show_default=True, help="sequences annotated in parallel")
-@click.option("--shard", help="K/N: this machine's share of the sorted sequences (0 <= K < N)")
+@click.option(
+    "--shard",
+    help="K/N: this machine is shard K of N (0 <= K < N); sequences go to shards by frame count. "
+    "Default: a SLURM job array's task, or a Kubernetes Indexed Job's JOB_COMPLETION_INDEX",
+)
+@click.option(
+    "--shard-count",
+    type=int,
+    help="N of a Kubernetes Indexed Job (its completions), whose pods get K from JOB_COMPLETION_INDEX "
+    "[default: $VIS_ANNOTATE_SHARD_COUNT]",
+)
 @click.option("--force", is_flag=True, help="redo sequences that are already done")
 @click.option("--fail-fast", is_flag=True, help="stop at the first failing sequence")
 @click.option("--dry-run", is_flag=True, help="print what would be done and exit")
-def run(jobs, shard, force, fail_fast, dry_run, **kw) -> None:
+def run(jobs, shard, shard_count, force, fail_fast, dry_run, **kw) -> None:
     """Annotate every sequence of INPUT into the dataset OUTPUT (resumable)."""
     from vis_annotate import runner
 
     cfg = _config(**kw)
     with _user_errors():
-        shard_ = runner.parse_shard(shard)
+        shard_ = runner.parse_shard(shard, shard_count)
         if dry_run:
             from vis_annotate.plan import build_plan
 
             plan = build_plan(cfg, shard_, force=force)
-            click.echo(f"shard {shard_[0]}/{shard_[1]}: {len(plan.todo)} to annotate, {len(plan.skipped)} already done")
+            frames = ""
+            if plan.frames:
+                mine = sum(plan.frames[p.name] for p in plan.todo + plan.skipped)
+                frames = f" ({mine} of {sum(plan.frames.values())} frames)"
+            click.echo(
+                f"shard {shard_[0]}/{shard_[1]}{frames}: {len(plan.todo)} to annotate, {len(plan.skipped)} already done"
+            )
             for planned in plan.todo:
                 click.echo(f"  annotate {planned.name}")
             for planned in plan.skipped:

@@ -36,6 +36,7 @@ import numpy as np
 
 from vis_annotate import __version__
 from vis_annotate.config import RunConfig
+from vis_annotate.shards import assign, frame_weights
 from vis_annotate.sources import Sequence, build_source
 from vis_annotate.writers.split import unfit_for_a_line
 
@@ -118,7 +119,8 @@ class RunPlan:
     Attributes:
         cfg: the run's configuration.
         sequences: every sequence of the input, sorted by name.
-        shard: ``(K, N)``: this shard takes every N-th sequence starting at K.
+        shard: ``(K, N)``: this shard is K of N; it takes the sequences :func:`vis_annotate.shards.assign`
+            gives it (balanced by frame count, the same on every machine).
         todo: this shard's sequences to annotate (not done with this configuration, or all with ``force``).
         skipped: this shard's sequences already done with this configuration.
     """
@@ -128,6 +130,8 @@ class RunPlan:
     shard: tuple[int, int]
     todo: list[PlannedSequence]
     skipped: list[PlannedSequence]
+    frames: dict[str, int] = field(default_factory=dict)
+    """The frame count each sequence of the input was assigned by (empty for a run of one shard)."""
 
     def state(self, planned: PlannedSequence) -> str:
         """``done``, ``failed`` or ``pending``, from the sequence's markers as they are now."""
@@ -217,7 +221,12 @@ def build_plan(cfg: RunConfig, shard: tuple[int, int] = (0, 1), *, force: bool =
         except ValueError as e:
             sequences.append(PlannedSequence(name, None, str(e), extra))
     plan = RunPlan(cfg, sequences, shard, [], [])
-    for planned in sequences[shard[0] :: shard[1]]:
+    mine = sequences
+    if shard[1] > 1:
+        weights = frame_weights([p.sequence for p in sequences])
+        plan.frames = {p.name: w for p, w in zip(sequences, weights)}
+        mine = [p for p, k in zip(sequences, assign(weights, shard[1])) if k == shard[0]]
+    for planned in mine:
         (plan.skipped if not force and plan.is_done(planned) else plan.todo).append(planned)
     return plan
 

@@ -17,8 +17,10 @@ write each sequence one at a time, and a sequence's ``done.json`` always describ
 SIGTERM stops a run as Ctrl-C does, releasing its locks; worker processes stop when the main
 process dies (:mod:`vis_annotate.workers`).
 
-``--shard K/N`` takes every N-th sequence of the sorted list starting at K (0-based, as SLURM
-array and Kubernetes indexed jobs number their tasks); ``--jobs J`` runs sequences in parallel
+``--shard K/N`` takes shard K's share of the input (0-based, as SLURM array and Kubernetes
+Indexed Jobs number their tasks; :func:`parse_shard` reads either from the environment): the
+sequences go to shards by frame count, the same on every machine (:mod:`vis_annotate.shards`);
+``--jobs J`` runs sequences in parallel
 processes. The dataset-wide files (``youtube_vis.json``, ``train.txt``/``val.txt``,
 ``manifest.json``) are removed before a sequence they list is rewritten and written by
 :func:`~vis_annotate.merge.merge`, which a run calls itself once every sequence of the input is
@@ -76,13 +78,29 @@ class RunSummary:
     busy: list[str] = field(default_factory=list)
 
 
-def parse_shard(text: str | None) -> tuple[int, int]:
-    """``"K/N"`` -> (K, N), 0 <= K < N. None reads a SLURM job array (``--array=A-B``, step 1:
-    K = SLURM_ARRAY_TASK_ID - SLURM_ARRAY_TASK_MIN, N = SLURM_ARRAY_TASK_COUNT), else (0, 1)."""
-    if text is None:
-        env = os.environ
-        if "SLURM_ARRAY_TASK_ID" not in env or "SLURM_ARRAY_TASK_COUNT" not in env:
-            return 0, 1
+def parse_shard(text: str | None, count: int | str | None = None) -> tuple[int, int]:
+    """This machine's shard ``(K, N)``, 0 <= K < N, from the first of:
+
+    - ``text``, ``"K/N"`` (``--shard``);
+    - a SLURM job array (``--array=A-B``, step 1): K = SLURM_ARRAY_TASK_ID - SLURM_ARRAY_TASK_MIN,
+      N = SLURM_ARRAY_TASK_COUNT;
+    - a Kubernetes Indexed Job: K = JOB_COMPLETION_INDEX, N = ``count`` (``--shard-count``), else
+      the environment's VIS_ANNOTATE_SHARD_COUNT (Kubernetes does not tell a pod the job's
+      ``completions``: the job file sets both to the same number);
+    - else (0, 1).
+
+    Raises:
+        ValueError: a malformed value (names the option or variable it came from), or ``count``
+            given where it is not used.
+    """
+    env = os.environ
+    if count is not None and (text is not None or "JOB_COMPLETION_INDEX" not in env):
+        raise ValueError(
+            "--shard-count is the number of shards of a Kubernetes Indexed Job: it needs JOB_COMPLETION_INDEX "
+            "set and no --shard (pass --shard K/N alone elsewhere)"
+        )
+    source = "--shard"
+    if text is None and "SLURM_ARRAY_TASK_ID" in env and "SLURM_ARRAY_TASK_COUNT" in env:
         if env.get("SLURM_ARRAY_TASK_STEP", "1") != "1":
             raise ValueError("a SLURM job array with a step other than 1: pass --shard K/N explicitly")
         try:
@@ -92,13 +110,24 @@ def parse_shard(text: str | None) -> tuple[int, int]:
                 f"SLURM_ARRAY_TASK_ID={env['SLURM_ARRAY_TASK_ID']!r} and SLURM_ARRAY_TASK_MIN="
                 f"{env.get('SLURM_ARRAY_TASK_MIN', '0')!r} must be integers (or pass --shard K/N)"
             ) from None
-        text = f"{k}/{env['SLURM_ARRAY_TASK_COUNT']}"
+        text, source = f"{k}/{env['SLURM_ARRAY_TASK_COUNT']}", "the SLURM job array"
+    elif text is None and "JOB_COMPLETION_INDEX" in env:
+        count = count if count is not None else env.get("VIS_ANNOTATE_SHARD_COUNT")
+        if count is None:
+            raise ValueError(
+                f"JOB_COMPLETION_INDEX={env['JOB_COMPLETION_INDEX']} (a Kubernetes Indexed Job) but no number "
+                "of shards: pass --shard-count N or set VIS_ANNOTATE_SHARD_COUNT to the job's completions"
+            )
+        text = f"{env['JOB_COMPLETION_INDEX']}/{count}"
+        source = "JOB_COMPLETION_INDEX / --shard-count (or VIS_ANNOTATE_SHARD_COUNT)"
+    elif text is None:
+        return 0, 1
     try:
         k, n = (int(x) for x in text.split("/"))
     except ValueError:
-        raise ValueError(f"--shard must be K/N with integers, got {text!r}") from None
+        raise ValueError(f"{source}: K/N must be integers, got {text!r}") from None
     if not (n >= 1 and 0 <= k < n):
-        raise ValueError(f"--shard K/N needs 0 <= K < N, got {text!r}")
+        raise ValueError(f"{source}: K/N needs 0 <= K < N, got {text!r}")
     return k, n
 
 
