@@ -364,8 +364,8 @@ def box(h=20, w=30) -> np.ndarray:
         ({"size": [20, 30], "counts": "zz~"}, r"compressed RLE counts hold the character 'z'"),
         ({"size": [20, 30], "counts": rle.encode(box(10, 10))["counts"]}, r"RLE runs add up to 100 pixels"),
         ({"size": [-20, 30], "counts": "04"}, r"RLE size must be \[height, width\]"),
-        ([[1, 1, 3, 1]], r"a polygon needs x, y pairs of finite numbers, at least 3 points; got 4 numbers"),
-        ([], r"an empty list of polygons"),
+        ([[1, 1, 3, 1, 4]], r"a polygon needs x, y pairs of finite numbers; got 5 numbers"),
+        ([[1, 1, 3, 1, 4, math.inf]], r"a polygon needs x, y pairs of finite numbers; got 6 numbers"),
         ([["a", 1, 2, 3, 4, 5]], r"a polygon must be a list of numbers"),
         ("mask.png", r"segmentation must be an RLE object or a list of polygons"),
     ],
@@ -445,3 +445,45 @@ def test_more_tracks_than_kitti_mots_holds_names_the_file(tmp_path):
     with pytest.raises(ValueError, match=r"seq.txt: track id 1000 does not fit the KITTI-MOTS encoding.*split the"):
         write_mots(tmp_path / "seq.txt", [frame])
     assert not (tmp_path / "seq.txt").exists()
+
+
+# -- polygons of fewer than 3 points: skipped with a warning, never a box nor an error -------------
+
+
+def test_an_annotation_without_a_polygon_of_3_points_is_skipped_with_a_warning(tmp_path, caplog):
+    square = [3, 2, 9, 2, 9, 8, 3, 8]  # the pixels of box()
+    anns = [
+        ann([[4.0, 5.0]], id=11),  # one point
+        ann([[3, 2, 9, 8]], id=12),  # two points: pycocotools alone would draw the box (3, 2, 9, 8)
+        ann([], id=13),
+        ann([square], id=14),
+        ann([[5, 5, 6, 6], [1, 1]], id=15),
+    ]
+    path = detections_file(tmp_path / "d.json", anns)
+    with caplog.at_level("WARNING", logger="vis_annotate.segment"):
+        dets = CocoJsonSegmenter(path).lookup("s/0.png", 20, 30)
+    assert len(dets.masks) == 1
+    np.testing.assert_array_equal(dets.masks[0], box())
+    skipped = [r.getMessage() for r in caplog.records]
+    assert skipped == [
+        f"{path}: annotation 11 of s/0.png skipped: none of its 1 polygon(s) has 3 points",
+        f"{path}: annotation 12 of s/0.png skipped: none of its 1 polygon(s) has 3 points",
+        f"{path}: annotation 13 of s/0.png skipped: an empty list of polygons",
+        f"{path}: annotation 15 of s/0.png skipped: none of its 2 polygon(s) has 3 points",
+    ]
+
+
+def test_a_short_polygon_beside_others_is_dropped_from_its_annotation(tmp_path, caplog):
+    from pycocotools import mask as mask_utils
+
+    square = [3, 2, 9, 2, 9, 8, 3, 8]
+    triangle = [15, 10, 25, 10, 15, 18]
+    path = detections_file(tmp_path / "d.json", [ann([[20, 2, 21, 2], square, [7, 7], triangle], id=21)])
+    with caplog.at_level("WARNING", logger="vis_annotate.segment"):
+        (mask,) = CocoJsonSegmenter(path).lookup("s/0.png", 20, 30).masks
+    expected = mask_utils.decode(mask_utils.merge(mask_utils.frPyObjects([square, triangle], 20, 30)))
+    np.testing.assert_array_equal(mask, expected.astype(bool))
+    assert mask[2:8, 3:9].all() and mask.sum() > box().sum()  # both real polygons drawn
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{path}: annotation 21 of s/0.png: 2 of its 4 polygons have fewer than 3 points: dropped"
+    ]

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from tests.source_trees import box_detections, write_video
+from source_trees import box_detections, write_video
 from vis_annotate.cli import main
 from vis_annotate.config import resolve_config
 from vis_annotate.plan import build_plan

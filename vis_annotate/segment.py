@@ -11,6 +11,7 @@ detections its frames get one at a time (Mask R-CNN runs the batch in one forwar
 from __future__ import annotations
 
 import json
+import logging
 import math
 from collections import defaultdict
 from collections.abc import Collection
@@ -30,6 +31,8 @@ if TYPE_CHECKING:
     from vis_annotate.sources import Sequence
 
 __all__ = ["Segmenter", "CocoJsonSegmenter", "MaskRCNNSegmenter", "SEGMENTERS", "build_segmenter"]
+
+log = logging.getLogger(__name__)
 
 
 class Segmenter(Protocol):
@@ -196,6 +199,7 @@ class CocoJsonSegmenter:
             for a in self._anns.get(img["id"], [])
             if int(a["category_id"]) in self.classes and float(a.get("score", 1.0)) >= self.min_score
         ]
+        anns = [a for a in anns if not self._no_polygon(a, file_name)]
         if not anns:
             return Detections.empty(height, width)
         return Detections(
@@ -204,15 +208,41 @@ class CocoJsonSegmenter:
             scores=np.array([float(a.get("score", 1.0)) for a in anns], dtype=np.float32),
         )
 
+    def _no_polygon(self, ann: dict, file_name: str) -> bool:
+        """Whether the annotation is polygons none of which has 3 points (it covers no pixel): it is
+        then skipped, with a warning that names the file, the annotation and the frame."""
+        seg = ann["segmentation"]
+        if not isinstance(seg, list):
+            return False
+        try:
+            kept, short = _polygons(seg)
+        except ValueError:
+            return False  # malformed: _decode names it
+        if kept:
+            return False
+        log.warning(
+            "%s: annotation %s of %s skipped: %s",
+            self.path,
+            ann.get("id"),
+            file_name,
+            f"none of its {short} polygon(s) has 3 points" if short else "an empty list of polygons",
+        )
+        return True
+
     def _decode(self, ann: dict, file_name: str, height: int, width: int) -> np.ndarray:
-        """The ``[height, width]`` bool mask of an annotation of the frame ``file_name``."""
+        """The ``[height, width]`` bool mask of an annotation of the frame ``file_name``; polygons
+        of fewer than 3 points are dropped with a warning (:meth:`_no_polygon` skips an
+        annotation left with none)."""
         seg = ann["segmentation"]
         where = f"{self.path}: annotation {ann.get('id')} of {file_name}"
         try:
             if isinstance(seg, dict):
                 mask = rle.decode(seg)
             elif isinstance(seg, list):
-                mask = mask_utils.decode(mask_utils.merge(mask_utils.frPyObjects(_polygons(seg), height, width)))
+                polygons, short = _polygons(seg)
+                if short:
+                    log.warning("%s: %d of its %d polygons have fewer than 3 points: dropped", where, short, len(seg))
+                mask = mask_utils.decode(mask_utils.merge(mask_utils.frPyObjects(polygons, height, width)))
             else:
                 raise ValueError("segmentation must be an RLE object or a list of polygons")
         except ValueError as e:
@@ -225,24 +255,27 @@ class CocoJsonSegmenter:
         return mask.astype(bool)
 
 
-def _polygons(seg: list) -> list[list[float]]:
-    """COCO polygons ``[[x0, y0, x1, y1, ...], ...]``, checked (pycocotools trusts them).
+def _polygons(seg: list) -> tuple[list[list[float]], int]:
+    """COCO polygons ``[[x0, y0, x1, y1, ...], ...]``, checked (pycocotools trusts them, and takes
+    a first polygon of 2 points for a box): those of at least 3 points, and how many had fewer
+    (they enclose no area; segmenters write them for objects a pixel or two across).
 
     Raises:
-        ValueError: not a list of lists of finite numbers, each of at least 3 points.
+        ValueError: not a list of lists of x, y pairs of finite numbers.
     """
-    if not seg:
-        raise ValueError("an empty list of polygons")
-    polygons = []
+    polygons, short = [], 0
     for polygon in seg:
         try:
             xy = [float(v) for v in polygon]
         except (TypeError, ValueError):
             raise ValueError(f"a polygon must be a list of numbers, got {str(polygon)[:80]}") from None
-        if len(xy) < 6 or len(xy) % 2 or not all(math.isfinite(v) for v in xy):
-            raise ValueError(f"a polygon needs x, y pairs of finite numbers, at least 3 points; got {len(xy)} numbers")
-        polygons.append(xy)
-    return polygons
+        if len(xy) % 2 or not all(math.isfinite(v) for v in xy):
+            raise ValueError(f"a polygon needs x, y pairs of finite numbers; got {len(xy)} numbers")
+        if len(xy) < 6:
+            short += 1
+        else:
+            polygons.append(xy)
+    return polygons, short
 
 
 class MaskRCNNSegmenter:
