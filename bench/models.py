@@ -85,18 +85,40 @@ def save_raft(path: Path, model: str) -> Path:
     return path
 
 
-def build(model: str, folder: Path, device: str, precision: str) -> MaskRCNNSegmenter | RaftFlow:
-    """The pipeline's wrapper of ``model`` on random weights (Mask R-CNN keeping every box)."""
+def build(
+    model: str,
+    folder: Path,
+    device: str,
+    precision: str,
+    *,
+    size: tuple[int, int] = (HEIGHT, WIDTH),
+    iters: int = 12,
+    proposals: int | None = None,
+) -> MaskRCNNSegmenter | RaftFlow:
+    """The pipeline's wrapper of ``model`` on random weights (Mask R-CNN keeping every box; ``size``:
+    the frames' (H, W), which ``*_native`` runs at, with ``proposals`` (:func:`native_size`);
+    ``iters``: RAFT's refinements)."""
     if model.startswith("raft"):
-        return RaftFlow(save_raft(folder / f"{model}.pth", model), model=model, device=device, precision=precision)
+        weights = save_raft(folder / f"{model}.pth", model)
+        return RaftFlow(weights, model=model, iters=iters, device=device, precision=precision)
     version = model.split("_")[1]
     weights = folder / f"maskrcnn_{version}.pth"
     if not weights.is_file():
         save_maskrcnn(weights, version)
     seg = MaskRCNNSegmenter(weights, model=version, min_score=0.0, device=device, precision=precision)
     if model.endswith("native"):
-        seg.net.transform.min_size, seg.net.transform.max_size = (HEIGHT,), WIDTH
+        native_size(seg, size, proposals)
     return seg
+
+
+def native_size(seg: MaskRCNNSegmenter, size: tuple[int, int], proposals: int | None = None) -> None:
+    """Run ``seg``'s network at the frames' own (H, W) ``size`` instead of torchvision's resize;
+    ``proposals``: keep at most that many region proposals and detections an image (a CPU check
+    at tiny sizes: the box and mask heads run on each)."""
+    seg.net.transform.min_size, seg.net.transform.max_size = (min(size),), max(size)
+    if proposals is not None:
+        seg.net.rpn._post_nms_top_n["testing"] = proposals
+        seg.net.roi_heads.detections_per_img = proposals
 
 
 def step(net: MaskRCNNSegmenter | RaftFlow, frames: list[np.ndarray]) -> Callable[[], None]:
@@ -106,15 +128,23 @@ def step(net: MaskRCNNSegmenter | RaftFlow, frames: list[np.ndarray]) -> Callabl
     return lambda: net.predict(frames)
 
 
-def time_models(args: argparse.Namespace, folder: Path) -> None:
+def time_models(args: argparse.Namespace, folder: Path) -> list[dict]:
+    """Print the models table; return its rows (model, precision, batch, seconds of each timed run,
+    best and median frames per second)."""
     rng = np.random.default_rng(0)
+    height, width = getattr(args, "height", HEIGHT), getattr(args, "width", WIDTH)
+    print(f"frames {width}x{height}; a RAFT frame is its forward and backward flow")
     print("| model | precision | batch | best fps | median fps | s / batch (best) |")
     print("|---|---|---|---|---|---|")
+    rows = []
     for model in args.models:
         for precision in args.precisions:
-            net = build(model, folder, args.device, precision)
+            net = build(
+                model, folder, args.device, precision, size=(height, width), iters=getattr(args, "iters", 12),
+                proposals=getattr(args, "proposals", None),
+            )  # fmt: skip
             for batch in args.batches:
-                frames = list(rng.integers(0, 256, (batch, HEIGHT, WIDTH, 3), dtype=np.uint8))
+                frames = list(rng.integers(0, 256, (batch, height, width, 3), dtype=np.uint8))
                 run = step(net, frames)
                 if args.warmup:
                     run()  # allocations, cuDNN / oneDNN kernel choice
@@ -126,7 +156,12 @@ def time_models(args: argparse.Namespace, folder: Path) -> None:
                 best, median = min(seconds), statistics.median(seconds)
                 row = [model, precision, batch, f"{batch / best:.2f}", f"{batch / median:.2f}", f"{best:.3f}"]
                 print("| " + " | ".join(map(str, row)) + " |", flush=True)
+                rows.append(
+                    {"model": model, "precision": precision, "batch": batch, "height": height, "width": width,
+                     "seconds": seconds, "best_fps": batch / best, "median_fps": batch / median}
+                )  # fmt: skip
             del net
+    return rows
 
 
 def models_alone(detect: MaskRCNNSegmenter, flow: RaftFlow, videos: list[list[np.ndarray]], batch: int) -> dict:
@@ -145,35 +180,44 @@ def models_alone(detect: MaskRCNNSegmenter, flow: RaftFlow, videos: list[list[np
     return {"frames": len(frames), "pairs": len(pairs), "segment": t1 - t0, "flow": time.perf_counter() - t1}
 
 
-def time_whole_run(args: argparse.Namespace, folder: Path) -> None:
+def time_whole_run(args: argparse.Namespace, folder: Path) -> list[dict]:
+    """Print the whole-run table; return its rows (seconds of the run and of each model alone)."""
     from vis_annotate import stages
     from vis_annotate.config import resolve_config
     from vis_annotate.runner import STATE, run
     from vis_annotate.sources import FolderSource
     from vis_annotate.synth import generate
 
+    height, width = getattr(args, "height", HEIGHT), getattr(args, "width", WIDTH)
+    iters, native = getattr(args, "iters", 12), getattr(args, "native_size", False)
     data = folder / "synth"
-    generate(data, preset="driving", sequences=args.sequences, frames=args.frames, height=HEIGHT, width=WIDTH, seed=3)
+    generate(data, preset="driving", sequences=args.sequences, frames=args.frames, height=height, width=width, seed=3)
     source = FolderSource(data / "input")
     videos = [[seq.read(i) for i in range(len(seq))] for seq in map(source.sequence, source.names())]
     seg_w = save_maskrcnn(folder / "maskrcnn_v2_confident.pth", "v2", confident=True)
     raft_w = save_raft(folder / f"{args.raft_model}.pth", args.raft_model)
     print(
-        f"{args.sequences} sequences x {args.frames} frames, Mask R-CNN v2 (at 1333x410) + {args.raft_model} "
-        f"(12 refinements), {args.jobs} job(s); RAFT alone: frame pairs per second"
+        f"{args.sequences} sequences x {args.frames} frames of {width}x{height}, Mask R-CNN v2 "
+        f"({'at that size' if native else 'resized as torchvision does'}) + {args.raft_model} ({iters} refinements), "
+        f"{args.jobs} job(s); RAFT alone: frame pairs per second"
     )
     header = ["precision", "batch", "Mask R-CNN alone fps", "RAFT alone fps", "whole run fps", "run / RAFT alone"]
     print("| " + " | ".join([*header, "detections / frame"]) + " |")
     print("|---" * (len(header) + 1) + "|")
+    rows = []
     for precision in args.precisions:
         for batch in args.batches:
             options = dict(
                 segmenter="maskrcnn", segmenter_weights=str(seg_w), flow="raft", raft_model=args.raft_model,
-                raft_weights=str(raft_w), device=args.device, precision=precision, batch_size=batch,
+                raft_weights=str(raft_w), raft_iters=iters, device=args.device, precision=precision,
+                batch_size=batch,
             )  # fmt: skip
             out = folder / f"out-{precision}-{batch}"
             cfg = resolve_config("folder", data / "input", out, **options)
-            alone = models_alone(stages.segmenter(cfg), stages.flow_method(cfg), videos, batch)  # the run's models
+            detect = stages.segmenter(cfg)  # the run's own models (one per process)
+            if native:
+                native_size(detect, (height, width), getattr(args, "proposals", None))
+            alone = models_alone(detect, stages.flow_method(cfg), videos, batch)
             stages.describe(cfg)  # the weights hashed before the clock starts, as the models are built
             t0 = time.perf_counter()
             summary = run(cfg, jobs=args.jobs, force=True, progress=False)
@@ -187,6 +231,12 @@ def time_whole_run(args: argparse.Namespace, folder: Path) -> None:
                 f"{alone['frames'] / wall:.2f}", f"{wall / alone['flow']:.2f}x", f"{detections:.1f}",
             ]  # fmt: skip
             print("| " + " | ".join(map(str, row)) + " |", flush=True)
+            rows.append(
+                {"precision": precision, "batch": batch, "frames": alone["frames"], "pairs": alone["pairs"],
+                 "run_s": wall, "segment_alone_s": alone["segment"], "flow_alone_s": alone["flow"],
+                 "run_over_flow": wall / alone["flow"], "detections_per_frame": detections}
+            )  # fmt: skip
+    return rows
 
 
 def main() -> None:
