@@ -163,7 +163,7 @@ def table(record: dict) -> str:
             )
         lines.append("")
     if rows := record.get("whole_run"):
-        lines += ["| precision | batch | frames | run s | RAFT alone s | run / RAFT alone |", "|---|---|---|---|---|---|"]
+        lines += ["| precision | batch | frames | run s | RAFT alone s | run / RAFT alone |", "|---" * 6 + "|"]
         for r in rows:
             lines.append(
                 f"| {r['precision']} | {r['batch']} | {r['frames']} | {r['run_s']:.2f} | {r['flow_alone_s']:.2f} | "
@@ -212,7 +212,8 @@ def main() -> None:
     bench = argparse.Namespace(
         device=plan["device"], precisions=plan["precisions"], batches=plan["batches"], models=plan["models"],
         repeats=plan["repeats"], warmup=plan["warmup"], height=plan["height"], width=plan["width"], iters=plan["iters"],
-        native_size=plan["native_size"], proposals=plan["proposals"], sequences=plan["sequences"], frames=plan["frames"],
+        native_size=plan["native_size"], proposals=plan["proposals"], sequences=plan["sequences"],
+        frames=plan["frames"],
         raft_model="raft_large", jobs=1,
     )  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="gpu-check-") as folder:
