@@ -354,3 +354,27 @@ def test_lost_track_that_fits_a_detection_another_track_took_is_joined_into_it()
     tracker.update(_one_box(60, 40), zero, zero)
     tracker._merge_fragments(np.array([[0.8], [1.0]]), [1], [0])
     assert len(tracker._tracks) == 2
+
+
+def test_boundary_variants_are_scored_only_where_a_pixel_decides_the_iou():
+    from dataclasses import replace
+
+    from vis_annotate.track import boundary_variants
+
+    def box_mask(h: int, w: int) -> BoxedMask:
+        dense = np.zeros((120, 200), bool)
+        dense[30 : 30 + h, 40 : 40 + w] = True
+        return BoxedMask.of(dense)
+
+    cfg = TrackerConfig()
+    assert cfg.boundary_px == 1 and cfg.boundary_max_side == 16
+    for h, w in ((10, 40), (16, 90), (60, 16)):  # shorter side at most 16 px: grown and shrunk by 1 px a side
+        variants = boundary_variants(box_mask(h, w), cfg)
+        assert [v.crop.shape for v in variants] == [(h, w), (h + 2, w + 2), (h - 2, w - 2)]
+        assert [v.area for v in variants] == [h * w, (h + 2) * (w + 2), (h - 2) * (w - 2)]
+    large = box_mask(17, 17)
+    assert boundary_variants(large, cfg) == [large]
+    assert len(boundary_variants(large, replace(cfg, boundary_max_side=17))) == 3
+    assert len(boundary_variants(box_mask(5, 5), replace(cfg, boundary_px=0))) == 1
+    with pytest.raises(ValueError, match="boundary_max_side must be in"):
+        TrackerConfig(boundary_max_side=-1)

@@ -11,8 +11,9 @@ consecutive-frame rule in the ways users of trackers ask for:
   fast objects), its last whole shape translated at its own constant velocity (the SORT-family
   cue, right where the flow is wrong), and that shape moved onto a detection near where it was
   expected, its IoU damped by the distance (for young fast objects, whose flow is wrong and
-  velocity not yet known). The translated predictions are also scored grown and shrunk by a
-  pixel a side (a segmenter's boundary is off by that much, which decides a small object's IoU).
+  velocity not yet known). The translated predictions of small objects (``boundary_max_side``) are
+  also scored grown and shrunk by a pixel a side (a segmenter's boundary is off by that much,
+  which decides a small object's IoU).
   The affinity of a (track, detection) pair is the best score among the cues; pixels of a
   prediction that fall on another detection do not count against it (that object hides it). Only
   pairs whose boxes, grown by the cue's reach, overlap are scored at all.
@@ -187,10 +188,13 @@ class Track:
 
 
 def boundary_variants(mask: BoxedMask, config: TrackerConfig) -> list[BoxedMask]:
-    """``mask``, and grown and shrunk by ``config.boundary_px`` on each side of its box."""
+    """``mask``, and grown and shrunk by ``config.boundary_px`` on each side of its box when its box's
+    shorter side is at most ``config.boundary_max_side`` pixels (where a pixel can decide the IoU)."""
     if mask.box is None or not config.boundary_px:
         return [mask]
     h, w = mask.crop.shape
+    if min(h, w) > config.boundary_max_side:
+        return [mask]
     b = 2 * config.boundary_px
     return [mask, mask.resized(h + b, w + b), mask.resized(h - b, w - b)]
 

@@ -73,7 +73,11 @@ class TrackerConfig:
             moves by about a pixel: it is aligned by up to this many pixels.
         boundary_px: a segmenter's boundary is off by a pixel or so on each side, which decides
             the IoU of a small object (a car 12 px wide far ahead): each motion cue's prediction is
-            also scored grown and shrunk by this many pixels on each side of its box.
+            also scored grown and shrunk by this many pixels on each side of its box ...
+        boundary_max_side: ... when the box's shorter side is at most this many pixels. A pixel a
+            side moves the IoU of an object ``s`` pixels across by about ``2 / s`` on that axis: it
+            decides links of small objects, while for larger ones the prediction's own error is
+            far larger, and scoring three masks instead of one took a third of the tracker's time.
         tau_leftover: the tracks and detections the assignment at ``tau`` left unmatched are
             matched again among themselves above this lower IoU (as ByteTrack's second round): a
             track whose prediction is poor (a near car growing fast, a car cut by another) takes
@@ -103,6 +107,7 @@ class TrackerConfig:
     shape_gate: float = _setting(3.0, "sigmas beyond which the shape cue ignores a detection", low=0.0)
     shape_align_radius: int = _setting(1, "pixels the shape cue's placement is aligned by", low=0)
     boundary_px: int = _setting(1, "pixels a detection's boundary may be off by on each side", low=0)
+    boundary_max_side: int = _setting(16, "boundary variants only up to this shorter box side (px)", low=0)
     tau_leftover: float = _setting(0.2, "IoU above which what the first round left links", low=0.0, below=1.0)
     merge_iou: float = _setting(
         0.5, "IoU above which a lost track joins the track that took its detection", low=0.0, high=1.0
