@@ -58,6 +58,7 @@ VARIANTS: dict[str, dict] = {
     "dis fast": {"dis_preset": "fast"},
     "occlusion unflow": {"occlusion": "unflow"},
     "boundary 0": {"boundary_px": 0},
+    "boundary all sizes": {"boundary_max_side": 1_000_000},
     "leftover off": {"tau_leftover": 0.5},
     "leftover 0.3": {"tau_leftover": 0.3},
     "leftover 0.4": {"tau_leftover": 0.4},
