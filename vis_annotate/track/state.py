@@ -143,9 +143,12 @@ class Track:
 
 
 def boundary_variants(mask: BoxedMask, config: TrackerConfig) -> list[BoxedMask]:
-    """``mask``, and grown and shrunk by ``config.boundary_px`` on each side of its box."""
+    """``mask``, and grown and shrunk by ``config.boundary_px`` on each side of its box when its box's
+    shorter side is at most ``config.boundary_max_side`` pixels (where a pixel can decide the IoU)."""
     if mask.box is None or not config.boundary_px:
         return [mask]
     h, w = mask.crop.shape
+    if min(h, w) > config.boundary_max_side:
+        return [mask]
     b = 2 * config.boundary_px
     return [mask, mask.resized(h + b, w + b), mask.resized(h - b, w - b)]

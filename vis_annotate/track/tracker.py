@@ -11,8 +11,9 @@ consecutive-frame rule in the ways users of trackers ask for:
   fast objects), its last whole shape translated at its own constant velocity (the SORT-family
   cue, right where the flow is wrong), and that shape moved onto a detection near where it was
   expected, its IoU damped by the distance (for young fast objects, whose flow is wrong and
-  velocity not yet known). The translated predictions are also scored grown and shrunk by a
-  pixel a side (a segmenter's boundary is off by that much, which decides a small object's IoU).
+  velocity not yet known). The translated predictions of small objects (``boundary_max_side``) are
+  also scored grown and shrunk by a pixel a side (a segmenter's boundary is off by that much,
+  which decides a small object's IoU).
   The affinity of a (track, detection) pair is the best score among the cues; pixels of a
   prediction that fall on another detection do not count against it (that object hides it). Only
   pairs whose boxes, grown by the cue's reach, overlap are scored at all.
@@ -55,7 +56,7 @@ __all__ = ["MaskTracker", "track_sequence"]
 
 #: The version of this stage's code, part of every sequence's digest: bump it by hand when a change
 #: makes the stage's output differ, so that sequences made before are annotated again on resume.
-CODE_VERSION = 1
+CODE_VERSION = 2  # 2: boundary variants only for small boxes (boundary_max_side)
 
 
 @dataclass(frozen=True)
