@@ -35,6 +35,7 @@ from vis_annotate.config import RunConfig
 from vis_annotate.instances import Detections, TrackedSequence
 from vis_annotate.occlusion import non_occluded
 from vis_annotate.plan import PlannedSequence, state_dir
+from vis_annotate.progress import Progress
 from vis_annotate.stages import describe, flow_method, segmenter
 from vis_annotate.track import MaskTracker
 from vis_annotate.writers.atomic import write_json
@@ -235,8 +236,11 @@ class _Annotation:
         ValueError: the sequence cannot be listed.
     """
 
-    def __init__(self, cfg: RunConfig, planned: PlannedSequence, force: bool, stages: dict | None) -> None:
+    def __init__(
+        self, cfg: RunConfig, planned: PlannedSequence, force: bool, stages: dict | None, progress: str = "off"
+    ) -> None:
         self.cfg, self.planned, self.name = cfg, planned, planned.name
+        self.progress = progress
         self.stages = stages if stages is not None else describe(cfg)
         self.out = Path(cfg.output)
         self.state = state_dir(self.out, self.name)
@@ -298,6 +302,7 @@ class _Annotation:
         # DIS and imported detections take a frame at a time: a batch would only keep the tracker waiting.
         batch = cfg.batch_size if cfg.runs_models else 1
         ahead = _Lookahead(len(stems), batch, self._read, self._segment, self._pairs)
+        shown = self._progress("segment, flow, track")
         try:
             writes.submit(write_cam, image_dir / "cam.txt", K)
             for t, (rgb, dets, flows) in enumerate(ahead):
@@ -305,19 +310,28 @@ class _Annotation:
                 self.detections.update(str(int(c)) for c in dets.category_ids)
                 if flows is None:
                     timed("track", self.tracker.update, dets)
-                    continue
-                if flows.computed:
-                    for path, flow in zip(self._flow_paths(t - 1), (flows.forward, flows.backward)):
-                        writes.submit(write_flow, path, flow)
-                valid = timed("occlusion", non_occluded, flows.backward, flows.forward, cfg.occlusion)
-                self.occluded.append(1.0 - float(valid.mean()))
-                timed("track", self.tracker.update, dets, flows.forward, flows.backward, valid)
+                else:
+                    if flows.computed:
+                        for path, flow in zip(self._flow_paths(t - 1), (flows.forward, flows.backward)):
+                            writes.submit(write_flow, path, flow)
+                    valid = timed("occlusion", non_occluded, flows.backward, flows.forward, cfg.occlusion)
+                    self.occluded.append(1.0 - float(valid.mean()))
+                    timed("track", self.tracker.update, dets, flows.forward, flows.backward, valid)
+                shown.set_postfix_str(_stage_times(timed.seconds, t + 1))
+                shown.update()
         except BaseException:
             with contextlib.suppress(Exception):  # the first error is the one to report
                 writes.close()
             raise
         finally:
+            shown.close()
             ahead.close()
+
+    def _progress(self, stage: str) -> Progress:
+        """The frames of this sequence through ``stage``, shown as ``<seq> [stage]``."""
+        return Progress(
+            len(self.stems), f"{self.name} [{stage}]", "frame", mode=self.progress, leave=False, start_line=True
+        )
 
     def finish(self) -> dict:
         """The tracker's offline finish, the files made from it, and ``done.json`` last; returns
@@ -325,9 +339,13 @@ class _Annotation:
         cfg, out, name, stems, timed = self.cfg, self.out, self.name, self.stems, self.timed
         try:
             tracked = timed("track", self.tracker.finish)
-            for stem, frame in zip(stems, tracked):
-                self.writes.submit(write_segmentation, out / "segmentation" / name / f"{stem}.npy", frame)
-                self.writes.submit(write_instance_map, out / "instances" / name / f"{stem}.png", frame, cfg.class_map)
+            with self._progress("write masks") as shown:
+                for stem, frame in zip(stems, tracked):
+                    self.writes.submit(write_segmentation, out / "segmentation" / name / f"{stem}.npy", frame)
+                    self.writes.submit(
+                        write_instance_map, out / "instances" / name / f"{stem}.png", frame, cfg.class_map
+                    )
+                    shown.update()
             self.writes.submit(write_mots, out / "mots" / f"{name}.txt", tracked, cfg.class_map)
             self.writes.submit(write_tracks, self.state / "tracks.json", tracked, cfg.class_map)
         finally:
@@ -360,24 +378,36 @@ class _Annotation:
 
 
 def annotate_sequence(
-    cfg: RunConfig, planned: PlannedSequence, *, force: bool = False, stages: dict | None = None
+    cfg: RunConfig,
+    planned: PlannedSequence,
+    *,
+    force: bool = False,
+    stages: dict | None = None,
+    progress: str = "off",
 ) -> dict:
     """Run every stage on one sequence and write its files; returns its stats (also in done.json).
 
     Flows are read back from an earlier run of the same frames and flow settings unless ``force``.
     ``stages`` is what produces each stage's output (:func:`vis_annotate.stages.describe`, made
-    here when None), recorded in done.json.
+    here when None), recorded in done.json. ``progress`` shows the frames done per stage:
+    ``"off"``, ``"lines"`` (plain lines, for worker processes and logs) or ``"auto"`` (a bar on a
+    terminal, lines otherwise: :mod:`vis_annotate.progress`).
 
     Raises:
         ValueError: the sequence cannot be listed, a frame cannot be read, or frames differ in size.
     """
-    annotation = _Annotation(cfg, planned, force, stages)
+    annotation = _Annotation(cfg, planned, force, stages, progress)
     annotation.link()
     return annotation.finish()
 
 
 def annotate_sequences(
-    cfg: RunConfig, sequences: Iterable[PlannedSequence], *, force: bool = False, stages: dict | None = None
+    cfg: RunConfig,
+    sequences: Iterable[PlannedSequence],
+    *,
+    force: bool = False,
+    stages: dict | None = None,
+    progress: str = "off",
 ) -> Iterator[tuple[PlannedSequence, dict | Exception]]:
     """:func:`annotate_sequence` on each sequence in turn, the finish of one (its tracked masks
     written on a thread) overlapping the linking of the next.
@@ -391,7 +421,7 @@ def annotate_sequences(
         previous: tuple[PlannedSequence, Future | Exception] | None = None
         for planned in sequences:
             try:
-                annotation = _Annotation(cfg, planned, force, stages)
+                annotation = _Annotation(cfg, planned, force, stages, progress)
                 annotation.link()
                 current: tuple[PlannedSequence, Future | Exception] = (planned, finisher.submit(annotation.finish))
             except Exception as e:
@@ -401,6 +431,12 @@ def annotate_sequences(
             previous = current
         if previous is not None:
             yield previous[0], _outcome(previous[1])
+
+
+def _stage_times(seconds: Counter[str], frames: int) -> str:
+    """The two slowest stages so far, seconds per frame: ``"segment 24.5 s/frame, flow 0.31 s/frame"``."""
+    slowest = sorted(seconds.items(), key=lambda kv: -kv[1])[:2]
+    return ", ".join(f"{stage} {total / frames:.3g} s/frame" for stage, total in slowest)
 
 
 def _outcome(result: Future | Exception) -> dict | Exception:

@@ -203,7 +203,7 @@ def run(jobs, shard, force, fail_fast, dry_run, **kw) -> None:
                 click.echo(f"  skip     {planned.name}")
             return
         summary = runner.run(
-            cfg, shard=shard_, jobs=jobs, force=force, fail_fast=fail_fast, progress=sys.stderr.isatty()
+            cfg, shard=shard_, jobs=jobs, force=force, fail_fast=fail_fast, progress=True
         )
     if summary.merged:
         outcome = "dataset files written"
@@ -212,8 +212,9 @@ def run(jobs, shard, force, fail_fast, dry_run, **kw) -> None:
     else:
         outcome = "no sequence done, dataset files not written"
     busy = f", {len(summary.busy)} left to another run writing them" if summary.busy else ""
+    empty = f" ({len(summary.empty)} without any track: see the warnings)" if summary.empty else ""
     click.echo(
-        f"{len(summary.done)} annotated, {len(summary.skipped)} already done, {len(summary.failed)} failed{busy}; "
+        f"{len(summary.done)} annotated{empty}, {len(summary.skipped)} already done, {len(summary.failed)} failed{busy}; "
         f"{outcome}"
     )
     for name in summary.failed:
@@ -318,6 +319,7 @@ def synth(out, preset, sequences, frames, height, width, seed, overwrite) -> Non
             width=width,
             seed=seed,
             overwrite=overwrite,
+            progress=True,
         )
     click.echo(f"wrote {sequences} sequence(s) of {frames} frames to {out} ({preset})")
 
@@ -340,7 +342,7 @@ def demo(out, preset, sequences, frames, jobs) -> None:
     )
     with _user_errors():
         generate(root / "synth", preset=preset, sequences=sequences, frames=frames, overwrite=True)
-        summary = runner.run(cfg, jobs=jobs, force=True, progress=sys.stderr.isatty())
+        summary = runner.run(cfg, jobs=jobs, force=True, progress=True)
         if summary.failed:
             raise UserError(f"sequences failed: {summary.failed} (see {root / 'dataset' / runner.STATE})")
         click.echo(f"dataset written to {root / 'dataset'}")
@@ -370,7 +372,7 @@ def render(out, names, mp4, flow, occlusion, fps, dest, jobs) -> None:
             occlusion=occlusion,
             fps=fps,
             jobs=jobs,
-            progress=sys.stderr.isatty(),
+            progress=True,
         )
     for path in written:
         click.echo(f"wrote {path}")
@@ -395,7 +397,7 @@ def view(out, port, max_width, jobs) -> None:
     from vis_annotate.viewer import HOST, make_server, write_viewer
 
     with _user_errors():
-        index = write_viewer(out, max_width=max_width, jobs=jobs, progress=sys.stderr.isatty())
+        index = write_viewer(out, max_width=max_width, jobs=jobs, progress=True)
     if port is None:
         click.echo(f"viewer written: open {index.resolve().as_uri()}")
         return

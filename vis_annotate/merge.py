@@ -27,7 +27,7 @@ from vis_annotate.writers.atomic import write_json
 from vis_annotate.writers.split import split_sequences, write_split
 from vis_annotate.writers.ytvis import merge_ytvis
 
-__all__ = ["DATASET_FILES", "merge", "retract"]
+__all__ = ["DATASET_FILES", "merge", "retract", "empty_sequences", "dataset_warnings"]
 
 log = logging.getLogger(__name__)
 
@@ -164,7 +164,40 @@ def _write(plan: RunPlan, out: Path, parts: dict[str, dict], failed_names: list[
             "tracks": sum(s["tracks"] for s in sequences.values()),
         },
     }
+    manifest["warnings"] = dataset_warnings(sequences, val)
     write_json(out / "manifest.json", manifest)
+
+
+def empty_sequences(output: str | Path, names: Iterable[str]) -> list[str]:
+    """The sequences of ``names`` whose ``done.json`` counts no track (a segmenter that found
+    nothing, or detections that were all filtered out): a success on disk, but nothing to train on."""
+    empty = []
+    for name in names:
+        try:
+            stats = json.loads((state_dir(output, name) / "done.json").read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(stats, dict) and stats.get("tracks", 1) == 0:
+            empty.append(name)
+    return sorted(empty)
+
+
+def dataset_warnings(sequences: dict[str, dict], val: list[str]) -> list[str]:
+    """What a user should know of the merged dataset: sequences without tracks, an empty val.txt."""
+    warnings = []
+    for name, stats in sorted(sequences.items()):
+        if stats.get("tracks", 1) == 0:
+            detections = sum(stats.get("detections_per_coco_category", {}).values())
+            warnings.append(
+                f"{name}: no tracks in {stats.get('frames', '?')} frames ({detections} detections kept): "
+                "no instances to train on"
+            )
+    if sequences and not val:
+        warnings.append(
+            f"val.txt is empty ({len(sequences)} sequence(s), too few for --val-fraction): insta-dm train runs "
+            "without validation"
+        )
+    return warnings
 
 
 def _distinct(records: Iterable[dict | None]) -> list[dict]:

@@ -358,12 +358,11 @@ def _compose(files: SequenceFiles, t: int, *, flow: bool, occlusion: bool, flow_
 
 
 def progress_bar(items: Iterable, enabled: bool, desc: str, unit: str = "frame", total: int | None = None):
-    """``items`` behind a tqdm bar when ``enabled`` (frame bars vanish when done)."""
-    if not enabled:
-        return items
-    from tqdm import tqdm
+    """``items`` counted by :func:`vis_annotate.progress.progress` when ``enabled``: a bar on a
+    terminal (frame bars vanish when done), periodic lines in a log."""
+    from vis_annotate.progress import progress
 
-    return tqdm(items, desc=desc, unit=unit, total=total, leave=unit != "frame")
+    return progress(items, desc, unit, total=total, enabled=enabled, leave=unit != "frame")
 
 
 def map_sequences(fn: Callable[[str], T], names: Sequence[str], *, jobs: int = 1, progress: bool = False) -> list[T]:

@@ -41,7 +41,7 @@ from pathlib import Path
 from vis_annotate.annotate import annotate_sequence, annotate_sequences
 from vis_annotate.config import RunConfig
 from vis_annotate.lock import Lock, LockedError, acquire, clear_stale
-from vis_annotate.merge import merge, retract
+from vis_annotate.merge import empty_sequences, merge, retract
 from vis_annotate.plan import (
     RUN_RECORD,
     SEQUENCE_LOCK,
@@ -66,7 +66,8 @@ log = logging.getLogger(__name__)
 class RunSummary:
     """What a run did: sequence names by outcome, and whether the dataset files were merged.
 
-    ``skipped``: done already; ``busy``: left to another run that is writing them.
+    ``skipped``: done already; ``busy``: left to another run that is writing them; ``empty``:
+    done, but without any track.
     """
 
     done: list[str]
@@ -74,6 +75,8 @@ class RunSummary:
     failed: list[str]
     merged: bool
     busy: list[str] = field(default_factory=list)
+    #: Sequences annotated by this run without a single track (``manifest.json``'s ``warnings``).
+    empty: list[str] = field(default_factory=list)
 
 
 def parse_shard(text: str | None) -> tuple[int, int]:
@@ -141,7 +144,10 @@ def run(
 
     merged = merge(plan)
     skipped = [p.name for p in plan.skipped] + outcomes["skipped"]
-    return RunSummary(outcomes["done"], skipped, outcomes["failed"], merged, outcomes["busy"])
+    empty = empty_sequences(cfg.output, outcomes["done"])
+    for name in empty:
+        log.warning("%s: no tracks (the segmenter found nothing to keep in any frame)", name)
+    return RunSummary(outcomes["done"], skipped, outcomes["failed"], merged, outcomes["busy"], empty)
 
 
 @contextlib.contextmanager
@@ -163,11 +169,9 @@ def _terminate_as_interrupt() -> Iterator[None]:
 
 
 def _progress(items: Iterable, total: int, enabled: bool) -> Iterable:
-    if not enabled:
-        return items
-    from tqdm import tqdm
+    from vis_annotate.progress import progress
 
-    return tqdm(items, total=total, desc="sequences", unit="seq")
+    return progress(items, "sequences", "sequence", total=total, enabled=enabled, start_line=True)
 
 
 def _claim(cfg: RunConfig, planned: PlannedSequence, force: bool) -> Lock | None:
@@ -232,7 +236,11 @@ def _annotate_here(
     try:
         with (
             opencv_single_threaded(),
-            contextlib.closing(annotate_sequences(cfg, claimed(), force=force, stages=stages)) as results,
+            contextlib.closing(
+                annotate_sequences(
+                    cfg, claimed(), force=force, stages=stages, progress="auto" if progress else "off"
+                )
+            ) as results,
         ):
             for planned, outcome in _progress(results, len(todo), progress):
                 try:
@@ -259,7 +267,7 @@ def _annotate_in_workers(
     from joblib import Parallel, delayed
 
     results = Parallel(n_jobs=min(jobs, len(todo)), return_as="generator")(
-        delayed(_in_worker)(cfg, planned, fail_fast, force, stages, os.getpid()) for planned in todo
+        delayed(_in_worker)(cfg, planned, fail_fast, force, stages, os.getpid(), progress) for planned in todo
     )
     try:
         for planned, (outcome, busy) in _progress(zip(todo, results), len(todo), progress):
@@ -276,11 +284,18 @@ def _annotate_in_workers(
 
 
 def _in_worker(
-    cfg: RunConfig, planned: PlannedSequence, fail_fast: bool, force: bool, stages: dict | None, parent: int
+    cfg: RunConfig,
+    planned: PlannedSequence,
+    fail_fast: bool,
+    force: bool,
+    stages: dict | None,
+    parent: int,
+    progress: bool = False,
 ) -> tuple[str, LockedError | None]:
     """One sequence in a worker process (one thread each: the processes share the cores) under
     its lock: its outcome (a key of ``outcomes``) and, when another run holds it, the lock's error.
-    The worker stops when ``parent``, the main process, is gone."""
+    The worker stops when ``parent``, the main process, is gone. Its frames' progress is shown in
+    plain lines (bars of several processes would overwrite each other)."""
     watch_parent(parent)
     single_threaded(cfg)
     try:
@@ -291,17 +306,20 @@ def _in_worker(
         if lock is None:
             return "skipped", None
         with lock:
-            return ("done" if _guarded(cfg, planned, fail_fast, force, stages) else "failed"), None
+            shown = "lines" if progress else "off"
+            return ("done" if _guarded(cfg, planned, fail_fast, force, stages, shown) else "failed"), None
     except KeyboardInterrupt:
         if parent_is_gone(parent):
             os._exit(1)  # cleaned up, and nobody to report to
         raise
 
 
-def _guarded(cfg: RunConfig, planned: PlannedSequence, fail_fast: bool, force: bool, stages: dict | None) -> bool:
+def _guarded(
+    cfg: RunConfig, planned: PlannedSequence, fail_fast: bool, force: bool, stages: dict | None, progress: str
+) -> bool:
     """Annotate one sequence and :func:`_record` the outcome."""
     try:
-        outcome: dict | Exception = annotate_sequence(cfg, planned, force=force, stages=stages)
+        outcome: dict | Exception = annotate_sequence(cfg, planned, force=force, stages=stages, progress=progress)
     except Exception as e:
         outcome = e
     return _record(cfg, planned, outcome, fail_fast)

@@ -15,6 +15,7 @@ the nearest surface. False blobs stick to the 3D point they were born on.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -272,6 +273,7 @@ def render_drive(
     width: int = 832,
     seed: int = 0,
     index: int = 0,
+    on_frame: Callable[[], None] | None = None,
 ) -> DriveSequence:
     """Render one synthetic driving sequence in memory.
 
@@ -284,6 +286,7 @@ def render_drive(
             appearance, sensor noise): the same arguments give the same sequence, and the scene does
             not depend on the frame size.
         index: sequence index (names it and keys its random streams).
+        on_frame: called after each frame is rendered (a progress display).
 
     Returns:
         Frames, depth, poses, objects, ground truth and detections (:class:`DriveSequence`).
@@ -311,6 +314,8 @@ def render_drive(
             image += sensor.standard_normal(image.shape, dtype=np.float32) * np.float32(cfg.pixel_noise)
         images.append(np.clip(image + 0.5, 0, 255).astype(np.uint8))
         boxes[:, t], alive[:, t] = _boxes_in_view(renderer.mover_boxes(t), K, layout.T_map_c[t], height, width)
+        if on_frame is not None:
+            on_frame()
 
     in_view = [_InView(m.category, alive[k], boxes[k]) for k, m in enumerate(layout.movers)]
     placement = _BlobPlacement(height, width, height / REFERENCE_HEIGHT, depth, T_w_c, K)

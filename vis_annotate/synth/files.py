@@ -37,6 +37,7 @@ from pycocotools import mask as mask_utils
 from vis_annotate import rle
 from vis_annotate.classes import COCO_NAMES
 from vis_annotate.instances import Detections
+from vis_annotate.progress import Progress
 from vis_annotate.synth.drive import DriveSequence, object_motions, render_drive
 from vis_annotate.synth.presets import PRESETS, STATIC_COCO_NAMES, DetectionNoise, SynthConfig, as_noise
 from vis_annotate.synth.sequence import check_size, render_sequence
@@ -207,7 +208,7 @@ def _prepare(out: Path, overwrite: bool) -> None:
     owned = [out / "input", out / "gt", out / "detections.json", out / "synth.json"]
     existing = [p for p in owned if p.exists()]
     if existing and not overwrite:
-        raise FileExistsError(f"{out} already holds a synthetic dataset ({existing[0].name}); pass overwrite=True")
+        raise FileExistsError(f"{out} already holds a synthetic dataset ({existing[0].name}); pass --overwrite (overwrite=True) to replace it")
     for path in existing:
         if path.is_dir():
             shutil.rmtree(path)
@@ -226,6 +227,7 @@ def generate(
     width: int = 832,
     seed: int = 0,
     overwrite: bool = False,
+    progress: bool = False,
     **overrides: Any,
 ) -> SynthInfo:
     """Write a synthetic dataset: frames, COCO-JSON detections, KITTI-MOTS ground truth (and for
@@ -240,6 +242,8 @@ def generate(
         height, width: frame size.
         seed: base seed; the same arguments give byte-identical files.
         overwrite: replace a synthetic dataset already in ``out`` (only the paths written here).
+        progress: show the frames rendered (:mod:`vis_annotate.progress`: a bar on a terminal,
+            periodic lines otherwise).
         **overrides: fields of the preset's config (:class:`SynthConfig` or :class:`DrivingConfig`)
             replacing the preset's; fields of its :class:`DetectionNoise` (``miss_rate=0.2``)
             replace those of its ``noise``.
@@ -269,9 +273,15 @@ def generate(
     _prepare(out, overwrite)
     images, annotations, names = [], [], []
     stats = {"tracks": 0, "gt_masks": 0, "detections": 0, "false_detections": 0}
+    shown = Progress(sequences * frames, f"synth {preset}", "frame", enabled=progress, start_line=driving)
     for index in range(sequences):
-        render = render_drive if driving else render_sequence
-        seq = render(cfg, frames=frames, height=height, width=width, seed=seed, index=index)
+        if driving:  # ray casting takes a while: count each frame
+            seq = render_drive(
+                cfg, frames=frames, height=height, width=width, seed=seed, index=index, on_frame=shown.update
+            )
+        else:
+            seq = render_sequence(cfg, frames=frames, height=height, width=width, seed=seed, index=index)
+            shown.update(frames)
         names.append(seq.name)
         files = _write_frames(out / "input" / seq.name, seq.images, kitti_intrinsics(height, width))
         write_mots(out / "gt" / f"{seq.name}.txt", seq.gt)
@@ -287,6 +297,7 @@ def generate(
         stats["gt_masks"] += sum(len(g) for g in seq.gt)
         stats["detections"] += sum(len(d) for d in seq.detections)
         stats["false_detections"] += sum(int((d == 0).sum()) for d in seq.detection_tracks)
+    shown.close()
     categories = [{"id": i, "name": n} for i, n in sorted({**COCO_NAMES, **STATIC_COCO_NAMES}.items())]
     write_json(out / "detections.json", {"images": images, "annotations": annotations, "categories": categories})
     info = SynthInfo(out, preset, seed, tuple(names), frames, height, width, cfg, stats)
