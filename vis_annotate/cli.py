@@ -330,23 +330,66 @@ def synth(out, preset, sequences, frames, height, width, seed, overwrite) -> Non
 @click.option("--sequences", type=int, default=3, show_default=True)
 @click.option("--frames", type=int, default=40, show_default=True)
 @click.option("--jobs", type=int, default=1, show_default=True)
-def demo(out, preset, sequences, frames, jobs) -> None:
-    """Synthesise videos, annotate them, and score the tracks against the ground truth."""
+@click.option(
+    "--overwrite", is_flag=True, help="replace OUT/synth and OUT/dataset made by another command or other options"
+)
+def demo(out, preset, sequences, frames, jobs, overwrite) -> None:
+    """Synthesise videos, annotate them, and score the tracks against the ground truth.
+
+    OUT/synth and OUT/dataset are written; OUT/demo.json records the options, and a demo with
+    other options (or a folder another command made) is refused without --overwrite, so data a
+    training run in OUT points at is not silently replaced.
+    """
     from vis_annotate import runner
     from vis_annotate.evaluate import evaluate_mots, format_scores
     from vis_annotate.synth import generate
 
     root = Path(out)
+    options = {"preset": preset, "sequences": sequences, "frames": frames}
+    with _user_errors():
+        _check_demo_folder(root, options, overwrite)
     cfg = _config(
         "synthetic", root / "synth" / "input", root / "dataset", detections=str(root / "synth" / "detections.json")
     )
     with _user_errors():
-        generate(root / "synth", preset=preset, sequences=sequences, frames=frames, overwrite=True)
+        (root / DEMO_RECORD).unlink(missing_ok=True)
+        generate(root / "synth", preset=preset, sequences=sequences, frames=frames, overwrite=True, progress=True)
         summary = runner.run(cfg, jobs=jobs, force=True, progress=True)
         if summary.failed:
             raise UserError(f"sequences failed: {summary.failed} (see {root / 'dataset' / runner.STATE})")
+        (root / DEMO_RECORD).write_text(json.dumps(options, indent=2) + "\n")
         click.echo(f"dataset written to {root / 'dataset'}")
         click.echo(format_scores(evaluate_mots(root / "synth" / "gt", root / "dataset" / "mots")))
+
+
+DEMO_RECORD = "demo.json"
+
+
+def _check_demo_folder(root: Path, options: dict, overwrite: bool) -> None:
+    """Refuse (without ``overwrite``) to replace OUT/synth or OUT/dataset unless an earlier demo
+    with the same options made them (it would write the same files again).
+
+    Raises:
+        FileExistsError: names what is there and who made it.
+    """
+    present = [name for name in ("synth", "dataset") if (root / name).exists()]
+    if not present or overwrite:
+        return
+    try:
+        recorded = json.loads((root / DEMO_RECORD).read_text())
+    except (OSError, ValueError):
+        recorded = None
+    if recorded == options:
+        return
+    made_by = (
+        "a demo with " + ", ".join(f"{k} {v}" for k, v in recorded.items())
+        if isinstance(recorded, dict)
+        else "another command"
+    )
+    raise FileExistsError(
+        f"{root} already holds {' and '.join(present)} made by {made_by}: pass --overwrite to replace "
+        f"{'them' if len(present) > 1 else 'it'}, or choose another --out"
+    )
 
 
 @main.command(epilog=EXAMPLES)
