@@ -106,3 +106,45 @@ def test_a_cached_file_must_match_the_hash_in_its_name(state_file, tmp_path, mon
     own = tmp_path / "run-20261215.pth"  # a date, in hex digits
     own.write_bytes(state_file.read_bytes())
     assert file_record(own)["file"] == "run-20261215.pth"
+
+
+def test_weights_of_the_other_model_name_it_and_its_flag(tmp_path):
+    from vis_annotate.flow import build_flow
+
+    path = tmp_path / "raft_large.pth"
+    torch.manual_seed(0)
+    from torchvision.models.optical_flow import raft_large
+
+    torch.save(raft_large(weights=None).state_dict(), path)
+    with pytest.raises(ValueError) as e:
+        build_flow("raft", weights=str(path), model="raft_small", device="cpu")
+    one_line(e, str(path), "not the weights of this RAFT raft_small model", "RAFT raft_large: pass --raft-model raft_large")
+
+
+@pytest.mark.slow
+def test_maskrcnn_v1_weights_without_the_flag_get_the_hint(tmp_path):
+    from model_weights import save_maskrcnn
+
+    from vis_annotate.segment import build_segmenter
+
+    path = save_maskrcnn(tmp_path / "v1.pth", model="v1")
+    with pytest.raises(ValueError) as e:
+        build_segmenter("maskrcnn", weights=str(path), model="v2", device="cpu")
+    one_line(e, "Mask R-CNN v1: pass --segmenter-model v1")
+
+
+def test_every_missing_weights_file_is_named_before_any_model_is_built(tmp_path, monkeypatch):
+    from vis_annotate import stages
+    from vis_annotate.config import resolve_config
+
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))
+    (tmp_path / "in" / "seq").mkdir(parents=True)
+    cfg = resolve_config("video", tmp_path / "in", tmp_path / "out")
+    assert cfg.segmenter == "maskrcnn" and cfg.flow == "raft"
+    built = []
+    monkeypatch.setattr(stages, "_build_segmenter", lambda cfg: built.append("segment"))
+    monkeypatch.setattr(stages, "_build_flow", lambda cfg: built.append("flow"))
+    with pytest.raises(FileNotFoundError) as e:
+        stages.check_setup(cfg, [])
+    one_line(e, "maskrcnn_resnet50_fpn_v2_coco", "raft_large", "--segmenter-weights", "--raft-weights")
+    assert built == []

@@ -14,6 +14,7 @@ Two methods, behind one small interface (:class:`FlowMethod`):
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from functools import lru_cache
 from pathlib import Path
@@ -169,7 +170,9 @@ class RaftFlow:
                 ) from None
         self.weights = weights_path(weights, entry, what="RAFT", option="--raft-weights")
         self._cached = weights is None
-        net = load_weights(builder(weights=None), self.weights, what=f"RAFT {model}")
+        other = "raft_small" if model == "raft_large" else "raft_large"
+        others = {f"RAFT {other}: pass --raft-model {other}": functools.partial(getattr(optical_flow, other), weights=None)}
+        net = load_weights(builder(weights=None), self.weights, what=f"RAFT {model}", others=others)
         self.net = net.eval().to(self.runtime.device)
         self.model = model
         self.iters = iters

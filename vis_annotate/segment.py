@@ -10,6 +10,7 @@ detections its frames get one at a time (Mask R-CNN runs the batch in one forwar
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections import defaultdict
@@ -300,7 +301,14 @@ class MaskRCNNSegmenter:
         net = builder(
             weights=None, weights_backbone=None, num_classes=len(entry.meta["categories"]), box_score_thresh=below
         )
-        load_weights(net, self.weights, what=f"Mask R-CNN {model}")
+        others = {
+            f"Mask R-CNN {name}: pass --segmenter-model {name}": functools.partial(
+                other, weights=None, weights_backbone=None, num_classes=len(other_entry.meta["categories"])
+            )
+            for name, (other, other_entry) in builders.items()
+            if name != model
+        }
+        load_weights(net, self.weights, what=f"Mask R-CNN {model}", others=others)
         self.net = net.eval().to(self.runtime.device)
         self.model = builder.__name__
         self.min_score = min_score

@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import pickle
 import re
+from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -61,7 +62,14 @@ def weights_path(weights: str | Path | None, entry: Any, *, what: str, option: s
     return path
 
 
-def load_weights(net: Any, path: Path, *, what: str, ignore: tuple[str, ...] = ()) -> Any:
+def load_weights(
+    net: Any,
+    path: Path,
+    *,
+    what: str,
+    ignore: tuple[str, ...] = (),
+    others: dict[str, Callable[[], Any]] | None = None,
+) -> Any:
     """Load ``net``'s parameters from the ``state_dict`` file ``path``.
 
     Batch norm counters (``num_batches_tracked``) may be missing from the file: files saved before
@@ -73,6 +81,9 @@ def load_weights(net: Any, path: Path, *, what: str, ignore: tuple[str, ...] = (
         what: the model's name, for messages (``"RAFT raft_large"``).
         ignore: prefixes of the file's entries that ``net`` does not have and that are left out
             (``("fc.",)``: a classifier of the file's model).
+        others: the models the file may be meant for instead, as ``hint -> builder of that model
+            without weights`` (``{"Mask R-CNN v1: pass --segmenter-model v1": ...}``): a file that
+            does not fit ``net`` is tried on each, and the message names the one it fits.
 
     Returns:
         ``net``, its parameters loaded.
@@ -103,7 +114,9 @@ def load_weights(net: Any, path: Path, *, what: str, ignore: tuple[str, ...] = (
     if ignore:
         state = {k: v for k, v in state.items() if not k.startswith(ignore)}
     if mismatch := _mismatch(net.state_dict(), state):
-        raise ValueError(f"{path}: not the weights of this {what} model ({mismatch})")
+        fits = [hint for hint, build in (others or {}).items() if not _mismatch(build().state_dict(), state)]
+        hint = f"; they are the weights of {fits[0]}" if fits else ""
+        raise ValueError(f"{path}: not the weights of this {what} model ({mismatch}){hint}")
     try:
         net.load_state_dict(state)
     except RuntimeError as e:
