@@ -30,7 +30,7 @@ from vis_annotate.writers.mots import write_mots
 from vis_annotate.writers.split import read_split
 
 H, W = 48, 128
-DATASET_FILES = ("youtube_vis.json", "train.txt", "val.txt", "manifest.json")
+DATASET_FILES = ("youtube_vis.json", "coco_instances.json", "train.txt", "val.txt", "manifest.json")
 
 
 @pytest.fixture(scope="module")

@@ -183,7 +183,7 @@ def test_a_sequence_done_by_another_run_meanwhile_is_not_redone(synth, tmp_path,
     summary = run(cfg, progress=False)
     assert summary.done == [] and summary.skipped == ["seq0000", "seq0001", "seq0002"] and summary.merged
     for path, stamp in stamps.items():
-        if path.name not in ("manifest.json", "youtube_vis.json", "train.txt", "val.txt"):
+        if path.name not in ("manifest.json", "youtube_vis.json", "coco_instances.json", "train.txt", "val.txt"):
             assert path.stat().st_mtime_ns == stamp, path
 
 

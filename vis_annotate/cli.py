@@ -136,6 +136,12 @@ def _run_options(f):
             default=None,
             help="[preset: kitti on] keep the 28 Eigen test drives out of train.txt and val.txt",
         ),
+        click.option(
+            "--ytvis-classes",
+            type=click.Choice(["coco", "2019", "2021"]),
+            help="[preset: coco] youtube_vis.json's categories: COCO ids, or the YouTube-VIS 2019 / 2021 class list "
+            "(tracks of classes it lacks left out of that file)",
+        ),
     ]
     f = _tracker_options(f)  # decorators apply bottom-up: the tracker's options come last in --help
     for option in reversed(options):

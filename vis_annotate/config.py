@@ -71,6 +71,7 @@ class RunConfig:
     # write
     val_fraction: float = 0.1
     exclude_eigen_test: bool = False
+    ytvis_classes: str = "coco"  # youtube_vis.json's categories: COCO ids, or YouTube-VIS 2019 / 2021's
     jpeg_quality: int = 95
     class_map: dict[int, int] = field(default_factory=lambda: dict(DEFAULT_CLASS_MAP))
 
@@ -140,13 +141,16 @@ class RunConfig:
 
         Left out: where the data lives (``input``, ``output``, ``detections``: shards may mount a shared file
         system at different paths; the input files are hashed separately), the preset's name, the
-        dataset-wide ``val_fraction`` and ``exclude_eigen_test`` (only :func:`~vis_annotate.runner.merge`
+        dataset-wide ``val_fraction``, ``exclude_eigen_test`` and ``ytvis_classes`` (only :func:`~vis_annotate.runner.merge`
         uses them), where the models run and how many frames they take at once (``device``,
         ``batch_size``: shards on a CPU and on a GPU resume each other's work; a batch gives what
         its frames give one at a time, to float rounding), and the options of stages this run does
         not use. ``precision`` counts when a model runs: float16 gives other masks and flows.
         """
-        how = {"input", "output", "detections", "dataset", "val_fraction", "exclude_eigen_test", "device", "batch_size"}
+        how = {
+            "input", "output", "detections", "dataset", "val_fraction", "exclude_eigen_test", "ytvis_classes",
+            "device", "batch_size",
+        }  # fmt: skip
         return _digest(self, set(self.to_dict()) - self._unused() - how)
 
     def flow_digest(self) -> str:
@@ -184,6 +188,10 @@ def _check_ranges(cfg: RunConfig) -> None:
     otherwise fail the merge, after every sequence is annotated."""
     if not 0.0 <= cfg.val_fraction < 1.0:
         raise ValueError(f"--val-fraction must be in [0, 1), got {cfg.val_fraction}")
+    from vis_annotate.writers.ytvis_classes import SCHEMES
+
+    if cfg.ytvis_classes not in SCHEMES:
+        raise ValueError(f"--ytvis-classes must be one of {SCHEMES}, got {cfg.ytvis_classes!r}")
     if not 0.0 <= cfg.min_score <= 1.0:
         raise ValueError(f"--min-score must be in [0, 1], got {cfg.min_score}")
     if not 0 <= cfg.jpeg_quality <= 100:

@@ -1,4 +1,5 @@
-"""The dataset-wide files: ``youtube_vis.json``, ``train.txt`` / ``val.txt`` and ``manifest.json``.
+"""The dataset-wide files: ``youtube_vis.json``, ``coco_instances.json``, ``train.txt`` / ``val.txt``
+and ``manifest.json``.
 
 They describe the sequences whose files are on disk and done, never more:
 
@@ -24,15 +25,17 @@ from vis_annotate.lock import wait_for
 from vis_annotate.plan import STATE, RunPlan, run_record, sequence_folders, state_dir
 from vis_annotate.sources import eigen_test_sequences
 from vis_annotate.writers.atomic import write_json
+from vis_annotate.writers.coco_instances import coco_instances
 from vis_annotate.writers.split import split_sequences, write_split
 from vis_annotate.writers.ytvis import merge_ytvis
+from vis_annotate.writers.ytvis_classes import relabel
 
 __all__ = ["DATASET_FILES", "merge", "retract", "empty_sequences", "dataset_warnings"]
 
 log = logging.getLogger(__name__)
 
 #: In the order they are written; ``manifest.json``, which lists the sequences, last.
-DATASET_FILES = ("youtube_vis.json", "train.txt", "val.txt", "manifest.json")
+DATASET_FILES = ("youtube_vis.json", "coco_instances.json", "train.txt", "val.txt", "manifest.json")
 MERGE_LOCK = "merge-lock.json"
 #: Seconds to wait for another process's merge (it reads every sequence's part and writes the files).
 MERGE_WAIT_S = 600.0
@@ -141,7 +144,10 @@ def merge(plan: RunPlan) -> bool:
 
 def _write(plan: RunPlan, out: Path, parts: dict[str, dict], failed_names: list[str]) -> None:
     cfg, done = plan.cfg, sorted(parts)
-    write_json(out / "youtube_vis.json", merge_ytvis(parts.values()))
+    ytvis = merge_ytvis(parts.values())
+    relabelled, dropped = relabel(ytvis, cfg.ytvis_classes)
+    write_json(out / "youtube_vis.json", relabelled)
+    write_json(out / "coco_instances.json", coco_instances(ytvis))
     held_out = sorted(eigen_test_sequences(done)) if cfg.exclude_eigen_test else []
     train, val = split_sequences(done, cfg.val_fraction, held_out=held_out)
     write_split(out, train, val)
@@ -158,6 +164,7 @@ def _write(plan: RunPlan, out: Path, parts: dict[str, dict], failed_names: list[
             "held_out": held_out,  # the Eigen test drives' cameras, with exclude_eigen_test
             "rule": "stable hash of the drive name, see vis_annotate.writers.split",
         },
+        "ytvis_classes": {"scheme": cfg.ytvis_classes, "dropped": dropped},
         "totals": {
             "sequences": len(done),
             "frames": sum(s["frames"] for s in sequences.values()),
