@@ -4,13 +4,16 @@
 or one MP4 (``OUT/render/<seq>.mp4``). Each picture stacks, top to bottom:
 
 - the frame with every instance of ``instances/<seq>/<stem>.png`` filled translucently in its
-  track's colour, outlined, and labelled ``<track id> <class>``;
+  track's colour, outlined, and labelled ``<track id> <class>`` (labels that would cover one
+  another are moved apart);
 - with ``flow``, the forward flow ``flow_f/<seq>/<stem>.flo`` in the Middlebury colour wheel, at
-  one scale for the whole sequence;
+  one scale for the whole sequence, with the wheel as its colour key and the speed of its rim;
 - with ``occlusion``, the frame in grey with the pixels that are not visible in the next frame
   (:func:`vis_annotate.occlusion.non_occluded` on the stored flows, with the run's rule) in magenta.
 
-The last frame has no flow to the next one: its panels say so. A track's colour depends on its
+Each panel is titled (on frames of at least :data:`MIN_ANNOTATED_PANEL`). The last frame has no
+flow to the next one: its panels say so. An MP4 is H.264 or VP9 where the installed OpenCV can
+encode them (browsers play both), else MPEG-4 part 2 with a warning. A track's colour depends on its
 id only, so it is the same in every frame, in every render and in the browser viewer.
 """
 
@@ -49,6 +52,9 @@ __all__ = [
     "render_dataset",
     "map_sequences",
     "progress_bar",
+    "draw_title",
+    "flow_key",
+    "MP4_CODECS",
 ]
 
 log = logging.getLogger(__name__)
@@ -130,14 +136,36 @@ def _text_color(rgb: tuple[int, int, int]) -> tuple[int, int, int]:
     return (0, 0, 0) if luma > 140 else (255, 255, 255)
 
 
-def _draw_label(image: np.ndarray, text: str, x: int, y: int, color: tuple[int, int, int]) -> None:
-    """A filled tag with ``text`` just above (x, y), or just below it at the top edge; in place."""
+def _label_box(image: np.ndarray, text: str) -> tuple[float, int, int, int]:
+    """Font scale, text width, text height and tag height of a label in ``image``."""
     h, w = image.shape[:2]
     scale = max(0.35, min(h, w) / 700)
     (tw, th), base = cv2.getTextSize(text, _FONT, scale, 1)
-    tag_h = th + base + 2
+    return scale, tw, th, th + base + 2
+
+
+def _draw_label(
+    image: np.ndarray, text: str, x: int, y: int, color: tuple[int, int, int], taken: list | None = None
+) -> None:
+    """A filled tag with ``text`` just above (x, y), or just below it at the top edge; in place.
+
+    ``taken`` holds the ``(x0, y0, x1, y1)`` boxes of the tags drawn before: the tag moves down
+    (then up) in steps of its height until it overlaps none of them, and its box is added, so the
+    labels of distant cars bunched together stay readable."""
+    h, w = image.shape[:2]
+    scale, tw, th, tag_h = _label_box(image, text)
     top = y - tag_h if y >= tag_h else y
     x = min(max(x, 0), max(w - tw - 4, 0))
+    if taken is not None:
+        width = tw + 4
+
+        def free(t: int) -> bool:
+            return all(x + width <= a or a2 <= x or t + tag_h <= b or b2 <= t for a, b, a2, b2 in taken)
+
+        steps = range(1, h // tag_h + 1)
+        candidates = [top] + [top + k * tag_h for k in steps] + [top - k * tag_h for k in steps]
+        top = next((t for t in candidates if 0 <= t <= h - tag_h and free(t)), top)
+        taken.append((x, top, x + width, top + tag_h))
     cv2.rectangle(image, (x, top), (x + tw + 3, top + tag_h - 1), color, cv2.FILLED)
     cv2.putText(image, text, (x + 2, top + th + 1), _FONT, scale, _text_color(color), 1, cv2.LINE_AA)
 
@@ -153,7 +181,8 @@ def draw_instances(
     """Draw the instances of an id map over a frame.
 
     Each instance is filled with its track's colour at opacity ``alpha``, its boundary pixels
-    drawn in that colour, and tagged ``<track id> <class>`` above its top-left corner.
+    drawn in that colour, and tagged ``<track id> <class>`` above its top-left corner (moved
+    down where it would cover another instance's tag).
 
     Args:
         rgb: ``[H, W, 3]`` uint8 frame.
@@ -180,10 +209,15 @@ def draw_instances(
             contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
             cv2.drawContours(out, contours, -1, track_color(value % 1000), 1)
     if labels:
+        taken: list[tuple[int, int, int, int]] = []
+        corners = {}
         for value, mask in masks.items():
             ys, xs = np.nonzero(mask)
+            corners[value] = (int(ys.min()), int(xs.min()))
+        for value in sorted(corners, key=corners.get):  # top to bottom: each moves below the ones above
             text = f"{value % 1000} {class_name(value // 1000)}"
-            _draw_label(out, text, int(xs.min()), int(ys.min()), track_color(value % 1000))
+            y, x = corners[value]
+            _draw_label(out, text, x, y, track_color(value % 1000), taken)
     return out
 
 
@@ -336,21 +370,74 @@ def _check_size(path: Path, shape: tuple[int, ...], frame: tuple[int, ...]) -> N
         raise ValueError(f"{path}: size {shape[:2]} differs from the frame's {frame[:2]}")
 
 
+#: Panels smaller than this (H, W) get no title or colour key: they would hide most of the picture.
+MIN_ANNOTATED_PANEL = (96, 160)
+
+
+def _annotated(panel: np.ndarray) -> bool:
+    return panel.shape[0] >= MIN_ANNOTATED_PANEL[0] and panel.shape[1] >= MIN_ANNOTATED_PANEL[1]
+
+
+def draw_title(panel: np.ndarray, text: str) -> np.ndarray:
+    """``text`` on a dark band across the top-left of ``panel`` (in place; returned); nothing on a
+    panel smaller than :data:`MIN_ANNOTATED_PANEL`."""
+    if not _annotated(panel):
+        return panel
+    scale, tw, th, tag_h = _label_box(panel, text)
+    band = panel[:tag_h, : min(panel.shape[1], tw + 6)]
+    band[:] = (band.astype(np.float32) * 0.35).astype(np.uint8)
+    cv2.putText(panel, text, (3, th + 1), _FONT, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    return panel
+
+
+def flow_key(radius: int, max_magnitude: float) -> np.ndarray:
+    """``[2r+1, 2r+1, 3]`` uint8 colour key of :func:`flow_to_color`: the flow that the pixel's
+    offset from the centre stands for, the rim at ``max_magnitude``; outside the disc dark grey."""
+    d = np.arange(-radius, radius + 1, dtype=np.float64)
+    u, v = np.meshgrid(d, d)
+    key = flow_to_color(np.stack([u, v], axis=-1) / max(radius, 1) * max_magnitude, max_magnitude)
+    key[np.hypot(u, v) > radius] = 40
+    return key
+
+
+def _with_flow_key(panel: np.ndarray, max_magnitude: float) -> np.ndarray:
+    """The flow panel with its colour key in the top-right corner and the speed of its rim (none
+    on a panel smaller than :data:`MIN_ANNOTATED_PANEL`)."""
+    if not _annotated(panel):
+        return panel
+    h, w = panel.shape[:2]
+    r = int(max(8, min(40, min(h, w) // 8)))
+    key = flow_key(r, max_magnitude)
+    x0, y0 = w - 2 * r - 4, 3
+    if x0 > 0 and y0 + 2 * r + 1 < h:
+        panel[y0 : y0 + 2 * r + 1, x0 : x0 + 2 * r + 1] = key
+        text = f"{max_magnitude:.3g} px"
+        scale, tw, th, _ = _label_box(panel, text)
+        ty = min(h - 2, y0 + 2 * r + th + 4)
+        cv2.putText(panel, text, (max(0, w - tw - 4), ty), _FONT, scale, (0, 0, 0), 2, cv2.LINE_AA)
+        cv2.putText(panel, text, (max(0, w - tw - 4), ty), _FONT, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    return panel
+
+
 def _compose(files: SequenceFiles, t: int, *, flow: bool, occlusion: bool, flow_scale: float, rule: str) -> np.ndarray:
-    """Frame ``t``'s picture: the overlay, then the requested panels, stacked vertically."""
+    """Frame ``t``'s picture: the overlay, then the requested panels, stacked vertically, each
+    titled; the flow panel carries its colour key."""
     rgb, ids = files.frame(t)
-    panels = [draw_instances(rgb, ids)]
+    panels = [draw_title(draw_instances(rgb, ids), f"{files.name} {files.stems[t]}: tracks (id class)")]
     h, w = rgb.shape[:2]
     pair = files.flows(t, (h, w)) if flow or occlusion else None
     if flow:
         panels.append(
-            flow_to_color(pair[0], flow_scale)
+            draw_title(_with_flow_key(flow_to_color(pair[0], flow_scale), flow_scale), "forward flow")
             if pair is not None
             else _blank_panel(h, w, "last frame: no flow to a next frame")
         )
     if occlusion:
         panels.append(
-            draw_occlusion(rgb, ~non_occluded(pair[0], pair[1], rule))
+            draw_title(
+                draw_occlusion(rgb, ~non_occluded(pair[0], pair[1], rule)),
+                f"occlusion ({rule}): magenta = not visible in the next frame",
+            )
             if pair is not None
             else _blank_panel(h, w, "last frame: no occlusion check")
         )
@@ -378,22 +465,39 @@ def map_sequences(fn: Callable[[str], T], names: Sequence[str], *, jobs: int = 1
     return list(progress_bar(results, progress, "sequences", "seq", total=len(names)))
 
 
+#: Codecs tried for ``--mp4``, best first: H.264 and VP9 play in browsers; MPEG-4 part 2 (what
+#: OpenCV's pip wheels always have) plays in desktop players only.
+MP4_CODECS = (("avc1", "H.264"), ("vp09", "VP9"), ("mp4v", "MPEG-4 part 2"))
+
+
 class _Mp4Writer:
-    """MP4 (MPEG-4 part 2, ``mp4v``: the encoder OpenCV's wheels ship) written to a hidden
-    temporary file and moved onto ``path`` when complete. Frames are padded to even sizes, which
-    the encoder needs (it would crop them otherwise)."""
+    """An MP4 written to a hidden temporary file and moved onto ``path`` when complete, in the first
+    codec of :data:`MP4_CODECS` the installed OpenCV can encode (a warning says when browsers will
+    not play it). Frames are padded to even sizes, which the encoders need."""
 
     def __init__(self, path: Path, fps: float, height: int, width: int) -> None:
         self.path = path
         self.size = (width + width % 2, height + height % 2)
         path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.mp4")
-        self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, self.size)
-        if not self.writer.isOpened():
+        for fourcc, codec in MP4_CODECS:
+            self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*fourcc), fps, self.size)
+            if self.writer.isOpened():
+                self.codec = codec
+                break
+            self.writer.release()
+        else:
             self.tmp.unlink(missing_ok=True)
             raise ValueError(
-                f"{path}: this OpenCV ({cv2.__version__}) cannot encode MP4 ('mp4v' codec unavailable); "
-                "render JPEG frames instead (leave out --mp4)"
+                f"{path}: this OpenCV ({cv2.__version__}) cannot encode MP4 (none of "
+                f"{', '.join(c for _, c in MP4_CODECS)}); render JPEG frames instead (leave out --mp4)"
+            )
+        if self.codec == "MPEG-4 part 2":
+            log.warning(
+                "%s: written as MPEG-4 part 2, which browsers do not play: this OpenCV (%s) encodes neither H.264 "
+                "nor VP9 (an OpenCV built with FFmpeg's libx264 or libvpx does)",
+                path,
+                cv2.__version__,
             )
 
     def write(self, rgb: np.ndarray) -> None:
