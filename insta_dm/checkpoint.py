@@ -118,8 +118,21 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # a truncated or foreign file: pickle, zip and unpickler errors alike
-        raise ValueError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from None
+        raise ValueError(f"{path}: not an insta-dm checkpoint ({_unreadable(e)})") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT or "model" not in payload:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise ValueError(f"{path}: not an insta-dm checkpoint of format {CHECKPOINT_FORMAT} (found {found!r})")
     return payload
+
+
+def _unreadable(e: Exception) -> str:
+    """Why torch could not read a file, in a few words: weights_only's message runs to many lines
+    (and suggests weights_only=False, which would run the file's pickled code)."""
+    import pickle
+
+    if isinstance(e, pickle.UnpicklingError):
+        if "Unsupported global" in str(e) or "weights_only" in str(e):
+            return "it pickles objects other than tensors; expected RUN/checkpoints/step_*.pt of insta-dm train"
+        return "not a file torch.save wrote"
+    lines = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {lines[0] if lines else 'no message'}"

@@ -37,6 +37,7 @@ import numpy as np
 from insta_dm.kitti import KittiGroundTruth
 from insta_dm.metrics import METRICS, REGIONS, DepthEvaluation, DepthSample, Interpolation, resize_to
 from insta_dm.odometry import TrajectoryEvaluation, evaluate_trajectory, read_poses
+from vis_annotate.progress import Progress
 
 if TYPE_CHECKING:
     from insta_dm.predict import Frames, Predictor
@@ -214,9 +215,15 @@ def kitti_samples(
 
 
 def predicted_samples(
-    predictor: Predictor, sequences: list[Frames], gt_dir: str | Path, masks: MaskFolder | None = None
+    predictor: Predictor,
+    sequences: list[Frames],
+    gt_dir: str | Path,
+    masks: MaskFolder | None = None,
+    *,
+    progress: bool = True,
 ) -> Iterator[DepthSample]:
-    """A model's depth of every frame that has ground truth ``gt_dir/<seq>/<stem>.npy``.
+    """A model's depth of every frame that has ground truth ``gt_dir/<seq>/<stem>.npy``, the frames
+    counted by a progress display (:mod:`vis_annotate.progress`) unless ``progress`` is False.
 
     Raises:
         FileNotFoundError: ``gt_dir`` is missing or holds the ground truth of none of the frames.
@@ -225,8 +232,10 @@ def predicted_samples(
     if not gt_dir.is_dir():
         raise FileNotFoundError(f"{gt_dir}: ground truth folder not found")
     found = 0
+    shown = Progress(sum(len(seq.stems) for seq in sequences), "predict depth", "frame", enabled=progress)
     for seq in sequences:
         for t, stem in enumerate(seq.stems):
+            shown.update()
             path = gt_dir / seq.name / f"{stem}.npy"
             if not path.is_file():
                 continue
@@ -235,6 +244,7 @@ def predicted_samples(
             name = f"{seq.name}/{stem}"
             pred = _resized(path, predictor.depth(seq.read(t)), gt.shape, "bilinear")
             yield DepthSample(name, pred, gt, masks(name, gt.shape) if masks else None)
+    shown.close()
     if not found:
         example = f"{sequences[0].name}/{sequences[0].stems[0]}.npy" if sequences else "<seq>/<stem>.npy"
         raise FileNotFoundError(f"{gt_dir}: no ground truth for any frame of the input (expected e.g. {example})")
@@ -243,8 +253,11 @@ def predicted_samples(
 def predicted_kitti_samples(
     predictor: Predictor, ground_truth: KittiGroundTruth, masks: MaskFolder | None = None
 ) -> Iterator[DepthSample]:
-    """A model's depth of the split's KITTI raw images against their velodyne ground truth."""
-    for stem, image, gt in ground_truth:
+    """A model's depth of the split's KITTI raw images against their velodyne ground truth (the
+    images counted by a progress display)."""
+    from vis_annotate.progress import progress
+
+    for stem, image, gt in progress(ground_truth, "predict depth", "image"):
         bgr = cv2.imread(str(image), cv2.IMREAD_COLOR)
         if bgr is None:
             raise FileNotFoundError(f"{image}: the image of {stem} is missing or unreadable")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,9 +33,11 @@ from insta_dm.geometry import pose_vec_to_mat, scale_intrinsics
 from insta_dm.model import InstaDM
 from insta_dm.odometry import write_poses
 from insta_dm.synthesis import background_mask, forward_project
-from insta_dm.visualize import colorize_disparity
+from insta_dm.visualize import colorize_disparity, with_depth_bar
 
 __all__ = ["Predictor", "Frames", "read_input", "predict", "depth_samples", "write_ply"]
+
+log = logging.getLogger(__name__)
 
 
 class Predictor:
@@ -179,8 +182,22 @@ def read_input(path: str | Path, *, every: int = 1, fov: float | None = None) ->
     sequences = []
     for name in names or source.names():
         seq = source.sequence(name)
-        sequences.append(Frames(name, seq.stems, seq.read, seq.intrinsics()[0]))
+        sequences.append(Frames(name, seq.stems, seq.read, _camera(seq, path)))
     return sequences
+
+
+def _camera(seq, path: Path) -> np.ndarray:
+    """``[3, 3]`` intrinsics of a video's or frame folder's sequence, said when they are guessed
+    (depth and motion depend on them: a user should know, as vis-annotate tells)."""
+    K, guessed = seq.intrinsics()
+    if guessed:
+        log.warning(
+            "%s: no cam.txt and no --fov: intrinsics guessed (fx = fy = %.0f px, the frame width, about 53 degrees "
+            "of horizontal field of view; principal point at the centre): pass --fov DEGREES for your camera",
+            path if path.is_file() else path / seq.name,
+            K[0, 0],
+        )
+    return K
 
 
 def write_ply(path: Path, depth: np.ndarray, rgb: np.ndarray, K: np.ndarray) -> None:
@@ -249,7 +266,7 @@ def predict(
             dst = output / "depth" / seq.name / f"{stem}.npy"
             dst.parent.mkdir(parents=True, exist_ok=True)
             np.save(dst, depth.astype(np.float32))
-            _write_png(output / "color" / seq.name / f"{stem}.png", colorize_disparity(depth))
+            _write_png(output / "color" / seq.name / f"{stem}.png", with_depth_bar(colorize_disparity(depth), depth))
             if point_cloud:
                 write_ply(output / "points" / seq.name / f"{stem}.ply", depth, rgb, seq.K)
             if previous is not None:
@@ -285,11 +302,9 @@ def _objects_json(name: str, motions: dict[int, list[dict]]) -> dict:
 
 
 def _bar(items, name: str, enabled: bool) -> Iterator:
-    if not enabled:
-        return iter(items)
-    from tqdm import tqdm
+    from vis_annotate.progress import progress
 
-    return iter(tqdm(items, desc=name, unit="frame"))
+    return iter(progress(items, name, "frame", enabled=enabled))
 
 
 def depth_samples(predictor: Predictor, sequences: list[Frames]) -> Iterator[tuple[str, np.ndarray]]:
