@@ -87,16 +87,22 @@ def train(**options) -> None:
     from insta_dm.train import NonFiniteLoss
     from insta_dm.train import train as run_training
 
+    from insta_dm.train import resume_config
+
+    ctx = click.get_current_context()
+    given = {k: v for k, v in options.items() if ctx.get_parameter_source(k) == click.core.ParameterSource.COMMANDLINE}
     with user_errors():
-        cfg = config_from_options(options)
+        cfg = resume_config(options["output"], given) if options["resume"] else config_from_options(options)
         try:
-            summary = run_training(cfg)
+            summary = run_training(cfg, echo=lambda line: click.echo(line, err=True))
         except NonFiniteLoss as e:
             click.echo(f"Error: {e}", err=True)
             raise SystemExit(1) from None
+    best = summary.output / "checkpoints" / "best.pt"
     click.echo(
         f"trained to step {summary.step} (epoch {summary.epoch}); checkpoint: {summary.checkpoint}; "
-        f"metrics: {summary.output / 'metrics.jsonl'}; depth samples: {summary.output / 'samples'}"
+        + (f"best by validation {cfg.best_metric}: {best}; " if best.is_file() else "")
+        + f"metrics: {summary.output / 'metrics.jsonl'}; depth samples: {summary.output / 'samples'}"
     )
 
 

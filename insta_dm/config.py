@@ -75,6 +75,10 @@ class TrainConfig:
         checkpoint_every: steps between checkpoints besides the one at the end of each epoch (0: none).
         keep_checkpoints: how many checkpoints to keep (the newest).
         val_batches: validation batches (val.txt, no augmentation) at the end of each epoch (0: none).
+        val_depth: ground-truth depth of the val frames (``<seq>/<stem>.npy``, metres); None: the
+            synth scenes' ``gt/depth`` when the dataset was annotated from a ``vis-annotate synth`` folder.
+        best_metric: the validation metric that picks ``RUN/checkpoints/best.pt`` (``loss``, or a
+            depth metric when there is ground truth; ``a1``..``a3`` higher is better).
         arch: DepthNet architecture (``"resnet18"`` or ``"dispresnet"``).
         pretrained: ImageNet weights of the ResNet-18 encoder: a local state_dict file, ``"imagenet"``
             for the torchvision cache, or None for random initialisation.
@@ -103,6 +107,17 @@ class TrainConfig:
     checkpoint_every: int = _setting(0, "steps between extra checkpoints (0: at each epoch's end only)", low=0)
     keep_checkpoints: int = _setting(3, "checkpoints kept (the newest)", low=1)
     val_batches: int = _setting(20, "val.txt batches after each epoch", low=0)
+    val_depth: str | None = _setting(
+        None,
+        "ground-truth depth <seq>/<stem>.npy (metres) of val.txt's frames: validation adds depth metrics "
+        "[default: the synth scenes' gt/depth when the dataset was annotated from `vis-annotate synth`]",
+        folder=True,
+    )
+    best_metric: str = _setting(
+        "loss",
+        "validation metric that picks RUN/checkpoints/best.pt (abs_rel... need depth ground truth)",
+        choices=("loss", "abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"),
+    )
     arch: str = _setting("resnet18", "DepthNet architecture", choices=ARCHS)
     pretrained: str | None = _setting(
         None, "ResNet-18 ImageNet weights: a state_dict file, or 'imagenet' (torchvision cache)"

@@ -24,9 +24,11 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import platform
+import shutil
 import time
-from collections.abc import Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -47,6 +49,7 @@ from insta_dm.distributed import World, deterministic_kernels, distribute, gathe
 from insta_dm.epochs import EpochDraws, epoch_samples, make_loader
 from insta_dm.model import TERMS, InstaDM
 from insta_dm.run_log import RunLog
+from vis_annotate.progress import Progress, format_seconds
 
 # TrainConfig and build_model live in insta_dm.config; they are re-exported here for older imports.
 __all__ = ["TrainConfig", "NonFiniteLoss", "TrainSummary", "build_model", "train"]
@@ -95,13 +98,19 @@ def _check_finite(step: int, loss: torch.Tensor, terms: dict[str, torch.Tensor],
     raise NonFiniteLoss(f"step {step}: non-finite loss ({', '.join(bad)}); training stopped, {kept}")
 
 
-def _record(cfg: TrainConfig, world: World) -> dict[str, Any]:
+def _record(cfg: TrainConfig, world: World, amp: bool) -> dict[str, Any]:
+    """``RUN/config.json``: the configuration in force (``amp`` false where it cannot be on, on a
+    CPU), what was asked for where that differs (``requested``), versions, device."""
     import torchvision
 
     from insta_dm import __version__
 
+    in_force = cfg.to_dict() | {"amp": amp, "resume": False}
+    requested = {k: v for k, v in cfg.to_dict().items() if k in ("amp", "device") and in_force[k] != v}
+    requested |= {"device": cfg.device} if cfg.device != str(world.device) else {}
     return {
-        "config": cfg.to_dict(),
+        "config": in_force | {"device": str(world.device)},
+        "requested": requested,
         "versions": {
             "insta_dm": __version__,
             "python": platform.python_version(),
@@ -114,6 +123,61 @@ def _record(cfg: TrainConfig, world: World) -> dict[str, Any]:
         "host": platform.node(),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
+
+
+#: Options a resumed run may change (``--epochs`` to train on, how it logs, where it runs); the
+#: others come from ``RUN/config.json`` and must not be given with other values.
+RESUMABLE = (
+    "data", "epochs", "workers", "device", "amp", "log_every", "image_every", "checkpoint_every",
+    "keep_checkpoints", "val_batches", "val_depth", "best_metric", "resume",
+)  # fmt: skip
+
+
+def resume_config(output: str | Path, given: dict[str, Any]) -> TrainConfig:
+    """The configuration of ``insta-dm train --output RUN --resume``: the run's own options from
+    ``RUN/config.json`` (what was asked for, as ``requested`` records it; else the newest
+    checkpoint's), with the options ``given`` on the command line (keyed by option name) replacing
+    them where :data:`RESUMABLE` allows.
+
+    Raises:
+        FileNotFoundError: RUN holds neither config.json nor a checkpoint.
+        ValueError: a given option differs from the run's where that is not allowed (names them).
+    """
+    from insta_dm.config import config_from_options, train_options
+
+    run = Path(output)
+    record_path = run / "config.json"
+    try:
+        record = json.loads(record_path.read_text())
+        saved = record["config"] | record.get("requested", {})
+    except FileNotFoundError:
+        found = list_checkpoints(run)
+        if not found:
+            raise FileNotFoundError(f"--resume: {run} holds no run (no config.json, no checkpoint)") from None
+        saved = load_checkpoint(found[-1][1])["config"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{record_path}: not a run's config.json ({type(e).__name__}: {e})") from None
+    values = {}
+    for option in train_options():
+        node: Any = saved
+        try:
+            for key in option.path:
+                node = node[key]
+        except (KeyError, TypeError):
+            continue
+        values[option.name] = node
+    fixed = {o.name for o in train_options() if o.path[0] not in RESUMABLE}
+    changed = sorted(n for n, v in given.items() if n in fixed and n in values and v != values[n])
+    if changed:
+        detail = ", ".join(f"--{n.replace('_', '-')} {values[n]!r} -> {given[n]!r}" for n in changed)
+        raise ValueError(
+            f"--resume: {run} was trained with other options ({detail}); leave them out to continue the run as it was"
+        )
+    output_given = values.get("output")
+    values |= given
+    values["output"] = str(output) if output_given is None else values["output"]
+    values["resume"] = True
+    return config_from_options(values)
 
 
 def _resume_state(cfg: TrainConfig, run: Path) -> tuple[dict | None, Path | None]:
@@ -138,8 +202,14 @@ def _resume_state(cfg: TrainConfig, run: Path) -> tuple[dict | None, Path | None
     return state, path
 
 
-def train(cfg: TrainConfig, *, progress: bool = True) -> TrainSummary:
+def train(
+    cfg: TrainConfig, *, progress: bool = True, echo: Callable[[str], None] | None = None
+) -> TrainSummary:
     """Train (or continue) the run ``cfg.output``; returns where it ended.
+
+    ``echo`` gets the run's report lines (device, configuration and planned steps at the start,
+    warnings, one line per epoch); None logs them. ``progress`` shows the steps of each epoch and
+    the validation (:mod:`vis_annotate.progress`: a bar on a terminal, periodic lines in a log).
 
     Raises:
         ValueError, FileNotFoundError: a bad dataset, option or run folder (one clear message).
@@ -148,11 +218,15 @@ def train(cfg: TrainConfig, *, progress: bool = True) -> TrainSummary:
     """
     world = setup_world(cfg.device)
     with deterministic_kernels(world.device):
-        return _train(cfg, world, progress)
+        return _train(cfg, world, progress, echo)
 
 
-def _train(cfg: TrainConfig, world: World, progress: bool) -> TrainSummary:
+def _train(cfg: TrainConfig, world: World, progress: bool, echo: Callable[[str], None] | None) -> TrainSummary:
     from insta_dm.data import VISDataset
+
+    def say(message: str) -> None:
+        if world.main:
+            echo(message) if echo is not None else log.warning(message)
 
     run = Path(cfg.output)
     state, last = _resume_state(cfg, run)
@@ -173,21 +247,26 @@ def _train(cfg: TrainConfig, world: World, progress: bool) -> TrainSummary:
         scaler.load_state_dict(state["scaler"])
         set_rng_state(state["rng"][min(world.rank, len(state["rng"]) - 1)])
         step = int(state["step"])
-        log.info("resuming %s from step %d", last, step)
     else:
         torch.manual_seed(cfg.seed + world.rank)
     trained = distribute(model, world)
     logger = RunLog(run, world.main, step)
     if world.main:
-        (run / "config.json").write_text(json.dumps(_record(cfg, world), indent=2) + "\n")
-    val = _val_dataset(cfg)
+        (run / "config.json").write_text(json.dumps(_record(cfg, world, amp), indent=2) + "\n")
+    val = _val_dataset(cfg, say)
+    val_depth = _val_ground_truth(cfg, val, say)
+    total = cfg.epochs * cfg.epoch_size
+    say(_start_report(cfg, world, amp, dataset, val, val_depth, step, last))
+    _warn_about_data(cfg, dataset, val, say)
+    best = _Best(run, cfg.best_metric, say)
     draws = EpochDraws()
     loader = make_loader(
         dataset, draws, batch_size=cfg.batch_size, workers=cfg.workers, pin_memory=world.device.type == "cuda"
     )
+    started, first_step = time.monotonic(), step
 
     try:
-        while step < cfg.epochs * cfg.epoch_size:
+        while step < total:
             epoch, done_in_epoch = divmod(step, cfg.epoch_size)
             indices, seeds = epoch_samples(
                 len(dataset), seed=cfg.seed, epoch=epoch, epoch_size=cfg.epoch_size, batch_size=cfg.batch_size,
@@ -195,55 +274,163 @@ def _train(cfg: TrainConfig, world: World, progress: bool) -> TrainSummary:
             )  # fmt: skip
             skip = done_in_epoch * cfg.batch_size
             draws.set(indices[skip:], seeds[skip:])
-            for batch in _bar(loader, epoch, cfg, progress and world.main, done_in_epoch):
-                batch = _to_device(batch, world.device)
-                trained.train()
-                out = trained(batch, autocast=amp)
-                _check_finite(step + 1, out.loss, out.terms, last)
-                optimizer.zero_grad(set_to_none=True)
-                scaler.scale(out.loss).backward()
-                scaler.step(optimizer)
-                scaler.update()
-                step += 1
-                if step % cfg.log_every == 0:
-                    logger.scalars(_row(step, epoch, optimizer, out))
-                if cfg.image_every and step % cfg.image_every == 0:
-                    logger.images(step, batch, out.visuals)
-                end_of_epoch = step % cfg.epoch_size == 0
-                if end_of_epoch:
-                    schedule.step()
-                if end_of_epoch or (cfg.checkpoint_every and step % cfg.checkpoint_every == 0):
-                    last = _save(run, cfg, model, optimizer, schedule, scaler, step, world) or last
+            epoch_started, losses = time.monotonic(), []
+            shown = Progress(
+                cfg.epoch_size, f"epoch {epoch + 1}/{cfg.epochs}", "step", enabled=progress and world.main,
+                initial=done_in_epoch, leave=False,
+            )  # fmt: skip
+            with shown:
+                for batch in loader:
+                    batch = _to_device(batch, world.device)
+                    trained.train()
+                    out = trained(batch, autocast=amp)
+                    _check_finite(step + 1, out.loss, out.terms, last)
+                    optimizer.zero_grad(set_to_none=True)
+                    scaler.scale(out.loss).backward()
+                    scaler.step(optimizer)
+                    scaler.update()
+                    step += 1
+                    losses.append(float(out.loss.detach()))
+                    shown.set_postfix(loss=losses[-1])
+                    shown.update()
+                    if step % cfg.log_every == 0:
+                        logger.scalars(_row(step, epoch, optimizer, out))
+                    if cfg.image_every and step % cfg.image_every == 0:
+                        logger.images(step, batch, out.visuals)
+                    end_of_epoch = step % cfg.epoch_size == 0
+                    if end_of_epoch:
+                        schedule.step()
+                    if end_of_epoch or (cfg.checkpoint_every and step % cfg.checkpoint_every == 0):
+                        last = _save(run, cfg, model, optimizer, schedule, scaler, step, world) or last
             if world.main:
                 if not cfg.image_every:
                     logger.images(step, batch, out.visuals)
-                if val is not None and cfg.val_batches:
-                    logger.scalars(_validate(model, val, cfg, world, step, epoch))
+                scores = None
+                if val and cfg.val_batches:
+                    scores = _validate(model, val, cfg, world, step, epoch, val_depth, progress)
+                    logger.scalars(scores)
+                    if last is not None and step % cfg.epoch_size == 0:
+                        best.consider(scores, last, step)
+                elapsed = time.monotonic() - started
+                eta = (total - step) * elapsed / max(step - first_step, 1)
+                say(_epoch_line(cfg, epoch, step, losses, scores, time.monotonic() - epoch_started, eta))
     finally:
         logger.close()
     return TrainSummary(step=step, epoch=step // cfg.epoch_size, checkpoint=last, output=run)
+
+
+def _start_report(
+    cfg: TrainConfig, world: World, amp: bool, dataset, val, val_depth: Path | None, step: int, last: Path | None
+) -> str:
+    """The lines a run starts with: where it runs, what it trains on, how long it is."""
+    total = cfg.epochs * cfg.epoch_size
+    device = f"device {world.device}" + (f" x{world.size} processes" if world.size > 1 else "")
+    device += f", mixed precision {'on' if amp else 'off'}"
+    if world.device.type == "cpu":
+        device += f", {torch.get_num_threads()} threads"
+    snippets = f"{len(dataset)} train snippets ({len(dataset.sequences)} sequences)"
+    snippets += f", {len(val) if val else 0} val snippets"
+    if val_depth is not None:
+        snippets += f" with depth ground truth ({val_depth})"
+    plan = (
+        f"{cfg.epochs} epochs x {cfg.epoch_size} steps = {total} steps of {cfg.batch_size} snippets "
+        f"at {cfg.height}x{cfg.width}"
+    )
+    if step:
+        plan = f"resumed from step {step} ({last}); {total - step} steps left of {plan}"
+    lines = [f"insta-dm train: {device}", f"data {cfg.data}: {snippets}", f"run {cfg.output}: {plan}"]
+    if world.device.type == "cpu" and cfg.height * cfg.width * cfg.batch_size >= 128 * 416 * 4:
+        lines.append(
+            "  a step at this size takes minutes on a CPU (the progress line gives the rate): a GPU, or "
+            "--height/--width 128x416 and a smaller --batch-size, makes it practical"
+        )
+    options = {k: v for k, v in cfg.to_dict().items() if k not in ("data", "output")}
+    lines.append("config: " + json.dumps(options | {"amp": amp, "device": str(world.device)}, separators=(", ", ": ")))
+    return "\n".join(lines)
+
+
+def _warn_about_data(cfg: TrainConfig, dataset, val, say: Callable[[str], None]) -> None:
+    """Say what makes the run less than it seems: no instances to learn object motion from, no validation."""
+    if cfg.objective.instances and cfg.max_instances > 0 and not _holds_instances(dataset):
+        say(
+            f"warning: {cfg.data} holds no instance in any train frame: object motion is not learnt, "
+            "the run is the --no-instances baseline in effect (see the dataset's manifest.json warnings)"
+        )
+    if cfg.val_batches and val is None:
+        say(f"warning: no validation: {Path(cfg.data) / 'val.txt'} lists no sequence with 3 frames or more")
+
+
+def _holds_instances(dataset) -> bool:
+    """Whether any train frame's id map has a track (reads the maps until one has)."""
+    from insta_dm.data import read_track_map
+
+    for seq in dataset.sequences:
+        for stem in seq.frames:
+            if read_track_map(dataset.root / "instances" / seq.name / f"{stem}.png").any():
+                return True
+    return False
+
+
+def _epoch_line(
+    cfg: TrainConfig, epoch: int, step: int, losses: list[float], scores: dict | None, seconds: float, eta: float
+) -> str:
+    """``epoch 1/2 (step 15): train loss 0.213 over 15 steps (30 snippets) | val loss 0.201, abs_rel 0.31
+    (9 snippets) | 0:45, run ETA 0:45``."""
+    parts = [f"epoch {epoch + 1}/{cfg.epochs} (step {step})"]
+    if losses:
+        snippets = len(losses) * cfg.batch_size
+        parts[0] += f": train loss {np.mean(losses):.4g} over {len(losses)} steps ({snippets} snippets)"
+    if scores is not None:
+        shown = [f"val loss {scores['loss']:.4g}"]
+        shown += [f"{k} {scores[k]:.4g}" for k in ("abs_rel", "rmse", "a1") if k in scores]
+        parts.append(", ".join(shown) + f" ({scores['snippets']} snippets)")
+    parts.append(f"{format_seconds(seconds)} this epoch, run ETA {format_seconds(eta)}")
+    return " | ".join(parts)
+
+
+class _Best:
+    """``RUN/checkpoints/best.pt``: the epoch checkpoint with the best validation ``metric`` so far
+    (``best.json`` says which step and value); lower is better but for ``a1``..``a3``."""
+
+    def __init__(self, run: Path, metric: str, say: Callable[[str], None]) -> None:
+        self.path = run / "checkpoints" / "best.pt"
+        self.record = run / "checkpoints" / "best.json"
+        self.metric, self.say, self.warned = metric, say, False
+        self.higher = metric in ("a1", "a2", "a3")
+        try:
+            self.value: float | None = float(json.loads(self.record.read_text())["value"])
+        except (OSError, ValueError, KeyError, TypeError):
+            self.value = None
+
+    def consider(self, scores: dict, checkpoint: Path, step: int) -> None:
+        if self.metric not in scores:
+            if not self.warned:
+                self.say(f"warning: validation has no {self.metric} (no depth ground truth): best.pt is not kept")
+                self.warned = True
+            return
+        value = float(scores[self.metric])
+        if self.value is not None and (value <= self.value if self.higher else value >= self.value):
+            return
+        self.value = value
+        tmp = self.path.with_name(".best.pt.tmp")
+        tmp.unlink(missing_ok=True)
+        try:
+            os.link(checkpoint, tmp)  # a second name of the same file: no copy of 210 MB
+        except OSError:
+            shutil.copyfile(checkpoint, tmp)
+        os.replace(tmp, self.path)
+        record = {"metric": self.metric, "value": value, "step": step, "from": checkpoint.name}
+        self.record.write_text(json.dumps(record) + "\n")
 
 
 def _to_device(batch: dict, device: torch.device) -> dict:
     return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
 
 
-def _bar(loader, epoch: int, cfg: TrainConfig, enabled: bool, initial: int) -> Iterator[dict]:
-    if not enabled:
-        yield from loader
-        return
-    from tqdm import tqdm
-
-    with tqdm(
-        loader, total=cfg.epoch_size, initial=initial, desc=f"epoch {epoch + 1}/{cfg.epochs}", unit="step"
-    ) as bar:
-        yield from bar
-
-
 def _row(step: int, epoch: int, optimizer: torch.optim.Optimizer, out) -> dict[str, Any]:
     row: dict[str, Any] = {
         "step": step,
-        "epoch": epoch,
+        "epoch": epoch + 1,  # 1-based, as the progress bar counts
         "lr": optimizer.param_groups[0]["lr"],
         "loss": float(out.loss.detach()),
     }
@@ -276,7 +463,8 @@ def _save(
     return path
 
 
-def _val_dataset(cfg: TrainConfig):
+def _val_dataset(cfg: TrainConfig, say: Callable[[str], None]):
+    """val.txt's snippets, None when there is no validation (said, unless ``--val-batches 0``)."""
     from insta_dm.data import VISDataset
 
     if not cfg.val_batches:
@@ -286,21 +474,78 @@ def _val_dataset(cfg: TrainConfig):
             cfg.data, "val", height=cfg.height, width=cfg.width, max_instances=cfg.max_instances, augment=False
         )
     except (FileNotFoundError, ValueError) as e:
-        log.warning("no validation: %s", e)
-        return None
+        say(f"warning: no validation: {e}")
+        return False
     return val if len(val) else None
 
 
+def _val_ground_truth(cfg: TrainConfig, val, say: Callable[[str], None]) -> Path | None:
+    """Where the val frames' true depth is (``<seq>/<stem>.npy``): ``--val-depth``, else the synth
+    scenes' ``gt/depth`` beside the input the dataset was annotated from (its manifest.json says)."""
+    if not val:
+        return None
+    if cfg.val_depth is not None:
+        folder = Path(cfg.val_depth)
+        if not folder.is_dir():
+            raise FileNotFoundError(f"--val-depth {folder}: no such folder")
+    else:
+        try:
+            source = json.loads((Path(cfg.data) / "manifest.json").read_text())["config"]["input"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+        folder = Path(source).parent / "gt" / "depth"
+        if not (folder.is_dir() and (Path(source).parent / "synth.json").is_file()):
+            return None
+    covered = sum((folder / seq.name / f"{stem}.npy").is_file() for seq in val.sequences for stem in seq.frames)
+    if not covered:
+        if cfg.val_depth is not None:
+            say(f"warning: --val-depth {folder} holds no depth of a val frame (<seq>/<stem>.npy): no depth metrics")
+        return None
+    return folder
+
+
 @torch.no_grad()
-def _validate(model: InstaDM, val, cfg: TrainConfig, world: World, step: int, epoch: int) -> dict[str, Any]:
-    """Mean loss and terms over the first ``val_batches`` batches of val.txt's snippets (evenly spread)."""
+def _validate(
+    model: InstaDM,
+    val,
+    cfg: TrainConfig,
+    world: World,
+    step: int,
+    epoch: int,
+    depth_dir: Path | None = None,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """Mean loss and terms over the first ``val_batches`` batches of val.txt's snippets (evenly
+    spread); with ``depth_dir``, the seven depth metrics of the targets' depth against it
+    (median-scaled, :func:`insta_dm.metrics.evaluate_depth`: the protocol of ``insta-dm evaluate``)."""
+    from insta_dm.evaluate import load_depth_map
+    from insta_dm.metrics import DepthSample, evaluate_depth, resize_to
+
     model.eval()
     n = min(len(val), cfg.val_batches * cfg.batch_size)
     picks = np.linspace(0, len(val) - 1, n).round().astype(np.int64)
     loader = make_loader(val, EpochDraws(picks, np.zeros(n, np.int64)), batch_size=cfg.batch_size, workers=0)
     totals: dict[str, float] = {}
-    for batch in loader:
-        out = model(_to_device(batch, world.device))
-        for key, value in {"loss": out.loss, **out.terms}.items():
-            totals[key] = totals.get(key, 0.0) + float(value) * batch["tgt"].shape[0]
-    return {"step": step, "epoch": epoch, "split": "val", **{k: v / n for k, v in totals.items()}}
+    samples = []
+    shown = Progress(len(loader), f"validate epoch {epoch + 1}", "batch", enabled=progress, leave=False)
+    with shown:
+        for batch in loader:
+            out = model(_to_device(batch, world.device))
+            for key, value in {"loss": out.loss, **out.terms}.items():
+                totals[key] = totals.get(key, 0.0) + float(value) * batch["tgt"].shape[0]
+            if depth_dir is not None:
+                depth = out.visuals["depth"][:, 0].float().cpu().numpy()
+                for k, (name, stem) in enumerate(zip(batch["sequence"], batch["frame"])):
+                    path = depth_dir / name / f"{stem}.npy"
+                    if path.is_file():
+                        gt = load_depth_map(path)
+                        samples.append(DepthSample(f"{name}/{stem}", resize_to(depth[k], gt.shape), gt))
+            shown.set_postfix(loss=float(out.loss))
+            shown.update()
+    row = {"step": step, "epoch": epoch + 1, "split": "val", "snippets": n, **{k: v / n for k, v in totals.items()}}
+    if samples:
+        try:
+            row |= evaluate_depth(samples).metrics
+        except ValueError as e:  # e.g. a val frame whose ground truth has no valid pixel
+            log.warning("validation depth metrics skipped: %s", e)
+    return row
