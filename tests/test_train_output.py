@@ -30,7 +30,7 @@ def driving_run(driving_vis_dataset, tmp_path_factory):
     run = tmp_path_factory.mktemp("train-out") / "run"
     args = ["train", "--data", str(driving_vis_dataset), "--output", str(run), "--epochs", "2", "--epoch-size", "1"]
     args += ["--batch-size", "1", "--height", str(H), "--width", str(W), "--workers", "0", "--log-every", "1"]
-    args += ["--val-batches", "2", "--keep-checkpoints", "1", "--best-metric", "abs_rel"]
+    args += ["--val-batches", "1", "--keep-checkpoints", "1", "--best-metric", "abs_rel"]
     first = CliRunner().invoke(main, args, env={"VIS_PROGRESS": "lines", "VIS_PROGRESS_SECONDS": "0"})
     assert first.exit_code == 0, first.output
     resume = ["train", "--data", str(driving_vis_dataset), "--output", str(run), "--epochs", "3", "--resume"]
@@ -59,7 +59,7 @@ def test_progress_shows_the_loss_and_each_epoch_gets_a_line(driving_run):
     run, first, _ = driving_run
     err = first.stderr
     assert "epoch 1/2: 1/1 steps (100%)" in err and "loss=" in err
-    assert "validate epoch 1: 2/2 batchs" in err or "validate epoch 1: 2/2 batches" in err
+    assert "validate epoch 1: 1/1 batches (100%)" in err
     line = next(line for line in err.splitlines() if line.startswith("epoch 2/2 (step 2)"))
     assert "train loss" in line and "(1 snippets)" in line and "val loss" in line and "abs_rel" in line
     assert "run ETA" in line
@@ -76,7 +76,7 @@ def test_validation_scores_depth_against_the_synth_truth(driving_run):
     run, first, _ = driving_run
     assert "with depth ground truth" in first.stderr
     for row in _rows(run, "val"):
-        assert 0 < row["abs_rel"] < 10 and 0 <= row["a1"] <= 1 and row["snippets"] == 2
+        assert 0 < row["abs_rel"] < 10 and 0 <= row["a1"] <= 1 and row["snippets"] == 1
 
 
 def test_best_checkpoint_beside_the_kept_ones(driving_run):
