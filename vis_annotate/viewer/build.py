@@ -36,19 +36,13 @@ import cv2
 import numpy as np
 
 from vis_annotate import __version__
-from vis_annotate.occlusion import non_occluded
-from vis_annotate.render import (
-    OCCLUDED_COLOR,
-    SequenceFiles,
-    dataset_sequences,
-    flow_to_color,
-    map_sequences,
-    progress_bar,
-    read_manifest,
-)
+from vis_annotate.dataset import SequenceFiles, dataset_sequences, map_sequences, progress_bar, read_manifest
+from vis_annotate.flow.occlusion import non_occluded
+from vis_annotate.render import OCCLUDED_COLOR, flow_to_color, sequence_flow_scale
 from vis_annotate.viewer.data import mask_polygons, read_tracks_file, review_entries, track_summaries
 from vis_annotate.writers.atomic import write_bytes
 from vis_annotate.writers.instadm import write_image
+from vis_annotate.writers.mots import split_object_id
 
 __all__ = ["VIEWER_DIR", "write_viewer"]
 
@@ -58,7 +52,9 @@ VIEWER_DIR = "viewer"
 # Bumped when the files written per sequence change, so that older folders are rebuilt.
 _FORMAT = 1
 _STATIC = ("index.html", "assets/viewer.js", "assets/viewer.css")
-_CONFIG_SHOWN = ("dataset", "segmenter", "min_score", "flow", "occlusion", "tau", "max_lost", "min_hits")
+# The run's settings in the header: from the manifest's config, and from its "tracker" table.
+_CONFIG_SHOWN = ("dataset", "segmenter", "min_score", "flow", "occlusion")
+_TRACKER_SHOWN = ("tau", "max_lost", "min_hits")
 
 
 def _dir_name(name: str) -> str:
@@ -155,7 +151,7 @@ def _write_sequence(
             return cached["entry"]
     key_path.unlink(missing_ok=True)
     tracks_file = read_tracks_file(tracks_path, n)
-    flow_scale = files.flow_scale() if n > 1 else 1.0
+    flow_scale = sequence_flow_scale(files.forward_flows()) if n > 1 else 1.0
 
     seen: dict[int, set[int]] = {}
     classes: dict[int, int] = {}
@@ -170,9 +166,9 @@ def _write_sequence(
             raise ValueError(f"{files.path('image', t, '.jpg')}: size {rgb.shape[:2]} differs from the first frame's")
         instances = []
         for value in np.unique(ids[ids > 0]):
-            tid = int(value) % 1000
+            class_id, tid = split_object_id(int(value))
             seen.setdefault(tid, set()).add(t)
-            classes.setdefault(tid, int(value) // 1000)
+            classes.setdefault(tid, class_id)
             # Outlines within half a pixel of the frame as shown.
             instances.append([tid, mask_polygons(ids == value, tolerance=0.5 / scale)])
         frames.append(instances)
@@ -219,6 +215,13 @@ def _wheel_png(size: int = 64) -> bytes:
     if not ok:
         raise ValueError("OpenCV could not encode the flow legend as PNG")
     return buf.tobytes()
+
+
+def _shown_config(config: dict) -> dict:
+    """The settings the viewer's header shows, the tracker's among them (they sit under ``tracker``)."""
+    tracker = config.get("tracker") or {}
+    shown = {k: config[k] for k in _CONFIG_SHOWN if k in config}
+    return shown | {k: tracker[k] for k in _TRACKER_SHOWN if k in tracker}
 
 
 def _copy_static(viewer: Path) -> None:
@@ -278,7 +281,7 @@ def write_viewer(
         "path": str(root.resolve()),
         "written": (manifest or {}).get("written"),
         "viewer_version": __version__,
-        "config": {k: config[k] for k in _CONFIG_SHOWN if k in config},
+        "config": _shown_config(config),
         "totals": {
             "sequences": len(entries),
             "frames": sum(e["frames"] for e in entries),
