@@ -474,7 +474,7 @@ def _val_dataset(cfg: TrainConfig, say: Callable[[str], None]):
             cfg.data, "val", height=cfg.height, width=cfg.width, max_instances=cfg.max_instances, augment=False
         )
     except (FileNotFoundError, ValueError) as e:
-        say(f"warning: no validation: {e}")
+        say(f"warning: no validation ({Path(cfg.data) / 'val.txt'}): {e}")
         return False
     return val if len(val) else None
 

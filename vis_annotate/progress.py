@@ -183,7 +183,7 @@ class Progress:
         elapsed = time.monotonic() - self._start
         done = self.n - self._initial
         parts = []
-        units = self.unit if self.unit.endswith("s") else f"{self.unit}s"
+        units = self.unit if self.unit.endswith("s") else self.unit + ("es" if self.unit.endswith(("ch", "x")) else "s")
         if self.total:
             parts.append(f"{self.n}/{self.total} {units} ({100.0 * self.n / self.total:.0f}%)")
         else:
