@@ -21,7 +21,8 @@ def test_a_pickled_module_is_one_line_naming_the_file(tmp_path):
     message = str(e.value)
     assert "\n" not in message and str(path) in message and "weights_only" not in message
     assert "pickles objects other than tensors" in message
-    result = CliRunner().invoke(main, ["predict", "--checkpoint", str(path), "--input", str(tmp_path), "--output", "x"])
+    args = ["predict", "--checkpoint", str(path), "--input", str(tmp_path), "--output", str(tmp_path / "x")]
+    result = CliRunner().invoke(main, args)
     assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, result.output
 
 
@@ -33,17 +34,19 @@ def test_bytes_that_are_no_pickle(tmp_path):
     assert "\n" not in str(e.value) and str(path) in str(e.value)
 
 
-def test_predict_on_frames_without_a_camera_says_it_guessed(small_checkpoint, tmp_path, monkeypatch):
+def test_predict_on_frames_without_a_camera_says_it_guessed(small_checkpoint, tmp_path, monkeypatch, caplog):
     monkeypatch.setenv("VIS_PROGRESS_SECONDS", "0")
     frames = tmp_path / "clip"
     frames.mkdir()
     rng = np.random.default_rng(0)
     for t in range(2):
         cv2.imwrite(str(frames / f"{t:04d}.png"), rng.integers(0, 255, (64, 192, 3), dtype=np.uint8))
-    args = ["predict", "--checkpoint", str(small_checkpoint), "--input", str(frames), "--output", str(tmp_path / "p")]
+    out = tmp_path / "p"
+    args = ["predict", "--checkpoint", str(small_checkpoint), "--input", str(frames), "--output", str(out)]
     result = CliRunner().invoke(main, [*args, "--device", "cpu"])
     assert result.exit_code == 0, result.output
-    assert "intrinsics guessed (fx = fy = 192 px" in result.stderr and "--fov" in result.stderr
+    assert "intrinsics guessed (fx = fy = 192 px" in caplog.text and "--fov" in caplog.text
     assert "clip: 2/2 frames (100%)" in result.stderr
+    caplog.clear()
     result = CliRunner().invoke(main, [*args, "--device", "cpu", "--fov", "90"])
-    assert result.exit_code == 0 and "guessed" not in result.stderr
+    assert result.exit_code == 0 and "guessed" not in caplog.text
