@@ -225,8 +225,12 @@ def _train(cfg: TrainConfig, world: World, progress: bool, echo: Callable[[str],
     from insta_dm.data import VISDataset
 
     def say(message: str) -> None:
-        if world.main:
-            echo(message) if echo is not None else log.warning(message)
+        if not world.main:
+            return
+        if echo is not None:
+            echo(message)
+        else:  # a library caller: warnings as warnings, the report as information
+            (log.warning if message.startswith("warning") else log.info)(message)
 
     run = Path(cfg.output)
     state, last = _resume_state(cfg, run)
