@@ -21,9 +21,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from vis_annotate.writers.atomic import output_errors
-
 from vis_annotate.errors import UserError
+from vis_annotate.writers.atomic import output_errors
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -142,7 +141,7 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: the file is not a checkpoint of this format (names the file and what is wrong).
+        UserError: the file is not a checkpoint of this format (names the file and what is wrong).
     """
     path = Path(path)
     if not path.is_file():
@@ -150,8 +149,21 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # a truncated or foreign file: pickle, zip and unpickler errors alike
-        raise UserError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from None
+        raise UserError(f"{path}: not an insta-dm checkpoint ({_unreadable(e)})") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT or "model" not in payload:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise UserError(f"{path}: not an insta-dm checkpoint of format {CHECKPOINT_FORMAT} (found {found!r})")
     return payload
+
+
+def _unreadable(e: Exception) -> str:
+    """Why torch could not read a file, in a few words: weights_only's message runs to many lines
+    (and suggests weights_only=False, which would run the file's pickled code)."""
+    import pickle
+
+    if isinstance(e, pickle.UnpicklingError):
+        if "Unsupported global" in str(e) or "weights_only" in str(e):
+            return "it pickles objects other than tensors; expected RUN/checkpoints/step_*.pt of insta-dm train"
+        return "not a file torch.save wrote"
+    lines = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {lines[0] if lines else 'no message'}"

@@ -1,4 +1,5 @@
-"""The dataset-wide files: ``youtube_vis.json``, ``train.txt`` / ``val.txt`` and ``manifest.json``.
+"""The dataset-wide files: ``youtube_vis.json``, ``coco_instances.json``, ``train.txt`` / ``val.txt``
+and ``manifest.json``.
 
 They describe the sequences whose files are on disk and done, never more:
 
@@ -25,15 +26,17 @@ from vis_annotate.run.lock import wait_for
 from vis_annotate.run.plan import STATE, RunPlan, run_record, sequence_folders, state_dir
 from vis_annotate.sources import eigen_test_sequences
 from vis_annotate.writers.atomic import write_json
+from vis_annotate.writers.coco_instances import coco_instances
 from vis_annotate.writers.split import split_sequences, write_split
 from vis_annotate.writers.ytvis import merge_ytvis
+from vis_annotate.writers.ytvis_classes import relabel
 
-__all__ = ["DATASET_FILES", "merge", "retract"]
+__all__ = ["DATASET_FILES", "merge", "retract", "empty_sequences", "dataset_warnings"]
 
 log = logging.getLogger(__name__)
 
 #: In the order they are written; ``manifest.json``, which lists the sequences, last.
-DATASET_FILES = ("youtube_vis.json", "train.txt", "val.txt", "manifest.json")
+DATASET_FILES = ("youtube_vis.json", "coco_instances.json", "train.txt", "val.txt", "manifest.json")
 MERGE_LOCK = "merge-lock.json"
 #: Seconds to wait for another process's merge (it reads every sequence's part and writes the files).
 MERGE_WAIT_S = 600.0
@@ -142,7 +145,10 @@ def merge(plan: RunPlan) -> bool:
 
 def _write(plan: RunPlan, out: Path, parts: dict[str, dict], failed_names: list[str]) -> None:
     cfg, done = plan.cfg, sorted(parts)
-    write_json(out / "youtube_vis.json", merge_ytvis(parts.values()))
+    ytvis = merge_ytvis(parts.values())
+    relabelled, dropped = relabel(ytvis, cfg.ytvis_classes)
+    write_json(out / "youtube_vis.json", relabelled)
+    write_json(out / "coco_instances.json", coco_instances(ytvis))
     held_out = sorted(eigen_test_sequences(done)) if cfg.exclude_eigen_test else []
     train, val = split_sequences(done, cfg.val_fraction, held_out=held_out)
     write_split(out, train, val)
@@ -159,6 +165,7 @@ def _write(plan: RunPlan, out: Path, parts: dict[str, dict], failed_names: list[
             "held_out": held_out,  # the Eigen test drives' cameras, with exclude_eigen_test
             "rule": "stable hash of the drive name, see vis_annotate.writers.split",
         },
+        "ytvis_classes": {"scheme": cfg.ytvis_classes, "dropped": dropped},
         "totals": {
             "sequences": len(done),
             "frames": sum(s["frames"] for s in sequences.values()),
@@ -166,7 +173,40 @@ def _write(plan: RunPlan, out: Path, parts: dict[str, dict], failed_names: list[
         },
         "edits": edits_log(out),  # what `vis-annotate fix` applied (each sequence's own in its entry)
     }
+    manifest["warnings"] = dataset_warnings(sequences, val)
     write_json(out / "manifest.json", manifest)
+
+
+def empty_sequences(output: str | Path, names: Iterable[str]) -> list[str]:
+    """The sequences of ``names`` whose ``done.json`` counts no track (a segmenter that found
+    nothing, or detections that were all filtered out): a success on disk, but nothing to train on."""
+    empty = []
+    for name in names:
+        try:
+            stats = json.loads((state_dir(output, name) / "done.json").read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(stats, dict) and stats.get("tracks", 1) == 0:
+            empty.append(name)
+    return sorted(empty)
+
+
+def dataset_warnings(sequences: dict[str, dict], val: list[str]) -> list[str]:
+    """What a user should know of the merged dataset: sequences without tracks, an empty val.txt."""
+    warnings = []
+    for name, stats in sorted(sequences.items()):
+        if stats.get("tracks", 1) == 0:
+            detections = sum(stats.get("detections_per_coco_category", {}).values())
+            warnings.append(
+                f"{name}: no tracks in {stats.get('frames', '?')} frames ({detections} detections kept): "
+                "no instances to train on"
+            )
+    if sequences and not val:
+        warnings.append(
+            f"val.txt is empty ({len(sequences)} sequence(s), too few for --val-fraction): insta-dm train runs "
+            "without validation"
+        )
+    return warnings
 
 
 def _distinct(records: Iterable[dict | None]) -> list[dict]:
