@@ -54,7 +54,7 @@ def flow_alone(input_dir: Path, preset: str) -> tuple[float, int]:
 def whole_run(data: Path, out: Path, preset: str, jobs: int) -> tuple[float, dict[str, float]]:
     """Wall seconds of a fresh run, and the seconds of each stage summed over its sequences."""
     from vis_annotate.config import resolve_config
-    from vis_annotate.runner import STATE, run
+    from vis_annotate.run.runner import STATE, run
 
     shutil.rmtree(out, ignore_errors=True)
     cfg = resolve_config("folder", data / "input", out, detections=str(data / "detections.json"), dis_preset=preset)

@@ -1,6 +1,6 @@
 """Frames per second of the annotation models at 832x256, and of the whole annotation run.
 
-Both modes time the pipeline's own code (:class:`vis_annotate.segment.MaskRCNNSegmenter`,
+Both modes time the pipeline's own code (:class:`vis_annotate.models.segment.MaskRCNNSegmenter`,
 :class:`vis_annotate.flow.RaftFlow`): uint8 frames to the device, the network, the filtering and
 the copy back to numpy. Weights are random and saved to a temporary folder (nothing is
 downloaded); a RAFT frame is its forward and backward flow (two flow fields, what the pipeline
@@ -46,8 +46,8 @@ import numpy as np
 import torch
 
 from vis_annotate.flow import RaftFlow
-from vis_annotate.inference import Runtime
-from vis_annotate.segment import MaskRCNNSegmenter
+from vis_annotate.models.inference import Runtime
+from vis_annotate.models.segment import MaskRCNNSegmenter
 
 HEIGHT, WIDTH = 256, 832
 MODELS = ("maskrcnn_v1", "maskrcnn_v2", "maskrcnn_v2_native", "raft_large", "raft_small")
@@ -184,7 +184,7 @@ def time_whole_run(args: argparse.Namespace, folder: Path) -> list[dict]:
     """Print the whole-run table; return its rows (seconds of the run and of each model alone)."""
     from vis_annotate import stages
     from vis_annotate.config import resolve_config
-    from vis_annotate.runner import STATE, run
+    from vis_annotate.run.runner import STATE, run
     from vis_annotate.sources import FolderSource
     from vis_annotate.synth import generate
 

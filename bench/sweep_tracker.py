@@ -32,7 +32,7 @@ from vis_annotate.config import RunConfig, resolve_config
 from vis_annotate.evaluate import evaluate_mots
 from vis_annotate.instances import TrackedSequence
 from vis_annotate.masks import BoxedMask, remove_overlaps
-from vis_annotate.runner import run
+from vis_annotate.run.runner import run
 from vis_annotate.synth import DRIVING_PRESETS, generate, render_drive, render_sequence
 from vis_annotate.writers.mots import write_mots
 

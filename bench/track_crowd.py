@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
+from vis_annotate.flow.occlusion import non_occluded
 from vis_annotate.instances import Detections
-from vis_annotate.occlusion import non_occluded
 from vis_annotate.track import MaskTracker
 
 H, W = 256, 832

@@ -65,7 +65,7 @@ __all__ = ["TrainConfig", "NonFiniteLoss", "TrainSummary", "TrainingInterrupted"
 
 log = logging.getLogger(__name__)
 
-#: The run folder's lock (vis_annotate.lock): one training process writes a run.
+#: The run folder's lock (vis_annotate.run.lock): one training process writes a run.
 LOCK = "lock.json"
 #: Fields that must not change when a run is resumed (they decide what the checkpoint means).
 _FIXED_ON_RESUME = (
@@ -252,7 +252,7 @@ def train(
             after it).
         TrainingInterrupted: SIGINT or SIGTERM; the last finished step was checkpointed first.
     """
-    from vis_annotate.lock import acquire
+    from vis_annotate.run.lock import acquire
 
     world = setup_world(cfg.device)
     run = Path(cfg.output)

@@ -27,7 +27,7 @@ def synth(request, tmp_path_factory) -> Path:
 def small_vis_dataset(tmp_path_factory) -> Path:
     """Three short synthetic videos at 64x192 annotated by vis-annotate (imported detections, DIS)."""
     from vis_annotate.config import resolve_config
-    from vis_annotate.runner import run
+    from vis_annotate.run.runner import run
     from vis_annotate.synth import generate
 
     synth = tmp_path_factory.mktemp("synth")
@@ -55,7 +55,7 @@ def small_checkpoint(small_vis_dataset, tmp_path_factory) -> Path:
 def driving_vis_dataset(tmp_path_factory) -> Path:
     """Two short 3D driving scenes with true depth (64x192), annotated by vis-annotate."""
     from vis_annotate.config import resolve_config
-    from vis_annotate.runner import run
+    from vis_annotate.run.runner import run
     from vis_annotate.synth import generate
 
     synth = tmp_path_factory.mktemp("drive")

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vis_annotate.flow.occlusion import non_occluded
 from vis_annotate.instances import Detections, TrackedInstances
-from vis_annotate.occlusion import non_occluded
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import ast
 from pathlib import Path
+
 from conftest import REPO as ROOT
 
 import vis_annotate

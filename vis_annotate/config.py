@@ -2,7 +2,7 @@
 
 The resolved :class:`RunConfig` is frozen and recorded in ``OUT/.state/run.json`` before any work
 starts (``status`` and ``merge`` read it back from there) and in ``manifest.json``. The tracker's
-settings are one :class:`~vis_annotate.track_config.TrackerConfig` inside it, set by the preset's
+settings are one :class:`~vis_annotate.track.config.TrackerConfig` inside it, set by the preset's
 ``[track]`` table; the segment and flow settings are declared once, in
 :class:`~vis_annotate.models.config.SegmentConfig` and :class:`~vis_annotate.flow.config.FlowConfig`.
 """
@@ -56,7 +56,7 @@ class RunConfig(SegmentConfig, FlowConfig):
     cy: float | None = None
     fov: float | None = None
     # segment and flow: the fields of SegmentConfig and FlowConfig
-    # where the models (Mask R-CNN, RAFT) run, see vis_annotate.inference
+    # where the models (Mask R-CNN, RAFT) run, see vis_annotate.models.inference
     device: str = "auto"
     precision: str = "fp32"
     batch_size: int = 4
@@ -143,7 +143,7 @@ class RunConfig(SegmentConfig, FlowConfig):
 
         Left out: where the data lives (``input``, ``output``, ``detections``: shards may mount a shared file
         system at different paths; the input files are hashed separately), the preset's name, the
-        dataset-wide ``val_fraction``, ``exclude_eigen_test`` and ``ytvis_classes`` (only :func:`~vis_annotate.runner.merge`
+        dataset-wide ``val_fraction``, ``exclude_eigen_test`` and ``ytvis_classes`` (only :func:`~vis_annotate.run.runner.merge`
         uses them), where the models run and how many frames they take at once (``device``,
         ``batch_size``: shards on a CPU and on a GPU resume each other's work; a batch gives what
         its frames give one at a time, to float rounding), and the options of stages this run does

@@ -2,7 +2,7 @@
 
 Weights are never downloaded: :func:`load_encoder_weights` reads a torchvision state_dict file that
 the user put on disk (or torchvision's own cache, where ``torchvision`` would have saved it), with
-the loader vis-annotate's models use (:mod:`vis_annotate.weights`).
+the loader vis-annotate's models use (:mod:`vis_annotate.models.weights`).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import torch
 import torchvision
 from torch import Tensor, nn
 
-from vis_annotate.weights import cached_weights_path, load_weights, weights_path
+from vis_annotate.models.weights import cached_weights_path, load_weights, weights_path
 
 __all__ = ["IMAGENET_MEAN", "IMAGENET_STD", "ResNetEncoder", "imagenet_weights_file", "load_encoder_weights"]
 

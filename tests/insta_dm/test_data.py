@@ -11,7 +11,7 @@ import torch
 
 from insta_dm.data import SnippetTransform, VISDataset
 from vis_annotate.config import resolve_config
-from vis_annotate.runner import run
+from vis_annotate.run.runner import run
 from vis_annotate.synth import generate
 
 K0 = np.array([[40.0, 0.0, 31.5], [0.0, 42.0, 23.5], [0.0, 0.0, 1.0]])

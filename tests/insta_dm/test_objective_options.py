@@ -150,8 +150,8 @@ def test_the_prior_loss_trains_the_motion_not_the_centroid():
 
 
 def test_pretrained_auto_takes_the_cached_file_or_says_it_starts_from_scratch(tmp_path, monkeypatch, caplog):
-    from insta_dm.models import imagenet_weights_file
     from insta_dm.config import resolve_init
+    from insta_dm.models import imagenet_weights_file
 
     monkeypatch.setenv("TORCH_HOME", str(tmp_path))  # torch.hub.get_dir() follows it
     path = imagenet_weights_file()

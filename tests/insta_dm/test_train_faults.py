@@ -171,7 +171,7 @@ def _live_process():
 def _lock_of(pid: int) -> str:
     from dataclasses import asdict
 
-    from vis_annotate.lock import LockHolder, _process_start
+    from vis_annotate.run.lock import LockHolder, _process_start
 
     holder = LockHolder(platform.node(), pid, _process_start(pid), "2026-01-01T00:00:00+0000", "0" * 32)
     return json.dumps(asdict(holder))

@@ -101,7 +101,7 @@ def test_resume_reads_the_runs_options_and_says_where_it_goes_on(driving_run, dr
 
 def test_data_without_instances_or_validation_is_warned(tmp_path):
     from vis_annotate.config import resolve_config
-    from vis_annotate.runner import run as annotate
+    from vis_annotate.run.runner import run as annotate
     from vis_annotate.synth import generate
 
     synth = tmp_path / "synth"

@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 from vis_annotate.cli import main
 from vis_annotate.config import resolve_config
-from vis_annotate.segment import COCO_CATEGORIES, CocoJsonSegmenter
+from vis_annotate.models.segment import COCO_CATEGORIES, CocoJsonSegmenter
 from vis_annotate.synth import generate
 
 H, W = 48, 128

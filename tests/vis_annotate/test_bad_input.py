@@ -18,9 +18,9 @@ from source_trees import calibration_text, write_video
 from vis_annotate import rle
 from vis_annotate.cli import main
 from vis_annotate.config import resolve_config
-from vis_annotate.plan import STATE, build_plan
-from vis_annotate.runner import run
-from vis_annotate.segment import CocoJsonSegmenter
+from vis_annotate.models.segment import CocoJsonSegmenter
+from vis_annotate.run.plan import STATE, build_plan
+from vis_annotate.run.runner import run
 from vis_annotate.sources import CameraSpec, FolderSource, build_source, read_cam
 from vis_annotate.sources.cityscapes import read_camera_json
 from vis_annotate.sources.image_file import read_image
@@ -455,7 +455,7 @@ def test_an_annotation_without_a_polygon_of_3_points_is_skipped_with_a_warning(t
         ann([[5, 5, 6, 6], [1, 1]], id=15),
     ]
     path = detections_file(tmp_path / "d.json", anns)
-    with caplog.at_level("WARNING", logger="vis_annotate.segment"):
+    with caplog.at_level("WARNING", logger="vis_annotate.models.segment"):
         dets = CocoJsonSegmenter(path).lookup("s/0.png", 20, 30)
     assert len(dets.masks) == 1
     np.testing.assert_array_equal(dets.masks[0], box())
@@ -474,7 +474,7 @@ def test_a_short_polygon_beside_others_is_dropped_from_its_annotation(tmp_path, 
     square = [3, 2, 9, 2, 9, 8, 3, 8]
     triangle = [15, 10, 25, 10, 15, 18]
     path = detections_file(tmp_path / "d.json", [ann([[20, 2, 21, 2], square, [7, 7], triangle], id=21)])
-    with caplog.at_level("WARNING", logger="vis_annotate.segment"):
+    with caplog.at_level("WARNING", logger="vis_annotate.models.segment"):
         (mask,) = CocoJsonSegmenter(path).lookup("s/0.png", 20, 30).masks
     expected = mask_utils.decode(mask_utils.merge(mask_utils.frPyObjects([square, triangle], 20, 30)))
     np.testing.assert_array_equal(mask, expected.astype(bool))

@@ -8,8 +8,8 @@ import pytest
 import vis_annotate.masks
 import vis_annotate.track.matching
 from vis_annotate.flow import DISFlow
-from vis_annotate.masks import BoxedMask, overlap, box_array, boxes_overlap
-from vis_annotate.occlusion import non_occluded
+from vis_annotate.flow.occlusion import non_occluded
+from vis_annotate.masks import BoxedMask, box_array, boxes_overlap, overlap
 from vis_annotate.synth import render_sequence
 from vis_annotate.track import MaskTracker
 

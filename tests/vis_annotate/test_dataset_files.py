@@ -14,12 +14,12 @@ from pathlib import Path
 
 import pytest
 
-import vis_annotate.merge as merge_module
+import vis_annotate.run.merge as merge_module
 from vis_annotate.config import resolve_config
-from vis_annotate.lock import LockedError
-from vis_annotate.merge import DATASET_FILES, merge
-from vis_annotate.plan import STATE, build_plan
-from vis_annotate.runner import run
+from vis_annotate.run.lock import LockedError
+from vis_annotate.run.merge import DATASET_FILES, merge
+from vis_annotate.run.plan import STATE, build_plan
+from vis_annotate.run.runner import run
 from vis_annotate.writers.atomic import OutputError
 
 NAMES = ["seq0000", "seq0001", "seq0002"]
@@ -64,7 +64,7 @@ def test_a_rerun_whose_every_sequence_fails_leaves_no_dataset_files(synth, data,
 
 
 def test_an_interrupted_rerun_leaves_no_dataset_files_until_it_is_resumed(synth, data, out, monkeypatch):
-    import vis_annotate.annotate as annotate
+    import vis_annotate.run.sequence as annotate
 
     def interrupted(*args):
         raise KeyboardInterrupt
@@ -81,7 +81,7 @@ def test_an_interrupted_rerun_leaves_no_dataset_files_until_it_is_resumed(synth,
 
 
 def test_a_run_adding_a_new_sequence_keeps_the_files_describing_the_others(synth, data, tmp_path, monkeypatch):
-    import vis_annotate.runner as runner
+    import vis_annotate.run.runner as runner
 
     detections = json.loads((synth / "detections.json").read_text())
     more = len(detections["images"])
@@ -130,7 +130,7 @@ def test_every_file_of_a_done_sequence_is_looked_for(synth, data, out, damage):
 
 
 def test_a_merge_that_cannot_finish_leaves_no_dataset_file(synth, data, out, monkeypatch):
-    import vis_annotate.merge as merging
+    import vis_annotate.run.merge as merging
 
     real = merging.write_json
 

@@ -14,7 +14,7 @@ from synth_runs import synth_config
 
 from vis_annotate.classes import COCO_NAMES, DEFAULT_CLASS_MAP
 from vis_annotate.config import resolve_config
-from vis_annotate.runner import run
+from vis_annotate.run.runner import run
 from vis_annotate.synth import generate
 from vis_annotate.writers.ytvis_classes import COCO_TO_YTVIS, YTVIS_CLASS_LISTS, relabel
 

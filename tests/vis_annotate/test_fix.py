@@ -14,14 +14,13 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from pycocotools import mask as mask_utils
+from synth_runs import synth_config
 
 from vis_annotate.cli import main
 from vis_annotate.fix import EditError, EditsWouldBeLost, fix, parse_edits, recover, tracks_digest
 from vis_annotate.fix import apply as fix_apply
-from vis_annotate.runner import run
+from vis_annotate.run.runner import run
 from vis_annotate.synth import generate
-
-from synth_runs import synth_config
 
 FRAMES, H, W = 12, 96, 320
 SEQ = "seq0000"

@@ -12,8 +12,8 @@ import torch
 from model_weights import save_raft_small
 
 from vis_annotate.flow import DISFlow, RaftFlow, build_flow, warp_backward, warp_masks
+from vis_annotate.flow.occlusion import non_occluded
 from vis_annotate.masks import BoxedMask
-from vis_annotate.occlusion import non_occluded
 
 
 def texture(h: int, w: int, seed: int = 0) -> np.ndarray:

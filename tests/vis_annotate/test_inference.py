@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from vis_annotate.inference import Runtime, check_device_name
+from vis_annotate.models.inference import Runtime, check_device_name
 
 needs_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
 without_cuda = pytest.mark.skipif(torch.cuda.is_available(), reason="checks the errors of a machine without CUDA")

@@ -18,11 +18,11 @@ from click.testing import CliRunner
 from synth_runs import synth_config as config
 from synth_runs import synth_run_args
 
-import vis_annotate.runner as runner
+import vis_annotate.run.runner as runner
 from vis_annotate.cli import main
-from vis_annotate.lock import LockedError, LockHolder, _process_start, acquire, wait_for
-from vis_annotate.plan import SEQUENCE_LOCK, STATE, build_plan
-from vis_annotate.runner import run
+from vis_annotate.run.lock import LockedError, LockHolder, _process_start, acquire, wait_for
+from vis_annotate.run.plan import SEQUENCE_LOCK, STATE, build_plan
+from vis_annotate.run.runner import run
 
 
 @pytest.fixture

@@ -12,15 +12,14 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from synth_runs import dataset_files, synth_config as config
-from synth_runs import synth_run_args
+from synth_runs import dataset_files, synth_run_args
+from synth_runs import synth_config as config
 
 import vis_annotate.writers.atomic as atomic
 from vis_annotate.cli import main
-from vis_annotate.plan import STATE, build_plan
-from vis_annotate.runner import run
+from vis_annotate.run.plan import STATE, build_plan
+from vis_annotate.run.runner import run
 from vis_annotate.writers.atomic import OutputError, write_bytes
-
 
 SYNTH = dict(preset="clean", sequences=2, frames=6, height=64, width=160, seed=6)  # conftest.synth
 

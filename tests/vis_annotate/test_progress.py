@@ -14,7 +14,7 @@ from synth_runs import synth_config
 from vis_annotate import progress as progress_module
 from vis_annotate.cli import main
 from vis_annotate.progress import Progress, format_seconds, progress, progress_mode
-from vis_annotate.runner import run
+from vis_annotate.run.runner import run
 from vis_annotate.synth import generate
 
 

@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from vis_annotate.cli import main
-from vis_annotate.occlusion import non_occluded
+from vis_annotate.flow.occlusion import non_occluded
 from vis_annotate.render import (
     OCCLUDED_COLOR,
     SequenceFiles,

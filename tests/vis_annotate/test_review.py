@@ -12,10 +12,10 @@ from scenes import Box, Scene
 
 from vis_annotate.config import resolve_config
 from vis_annotate.instances import Detections
-from vis_annotate.review import KINDS, Link, ReviewRules, doubt_of, review_list
-from vis_annotate.runner import run
+from vis_annotate.run.runner import run
 from vis_annotate.synth import generate
 from vis_annotate.track import MaskTracker, TrackerConfig
+from vis_annotate.track.review import KINDS, Link, ReviewRules, doubt_of, review_list
 from vis_annotate.viewer.data import review_entries
 
 PERSON, CAR, TRUCK = 1, 3, 8

@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 
 from vis_annotate.config import resolve_config
-from vis_annotate.plan import STATE, build_plan
-from vis_annotate.runner import run
+from vis_annotate.run.plan import STATE, build_plan
+from vis_annotate.run.runner import run
 
 SLOW_WRITES = """
 import os, time

@@ -14,15 +14,16 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from official_loader import associate_like_official, load_scene_like_official
-from synth_runs import dataset_files, synth_config as config
+from synth_runs import dataset_files
+from synth_runs import synth_config as config
 
-from vis_annotate.annotate import BackgroundWriter, StageTimer
 from vis_annotate.classes import DEFAULT_CLASS_MAP
 from vis_annotate.cli import main
 from vis_annotate.config import RunConfig, resolve_config
 from vis_annotate.evaluate import evaluate_mots
-from vis_annotate.plan import build_plan
-from vis_annotate.runner import STATE, parse_shard, run
+from vis_annotate.run.plan import build_plan
+from vis_annotate.run.runner import STATE, parse_shard, run
+from vis_annotate.run.sequence import BackgroundWriter, StageTimer
 from vis_annotate.synth import generate
 from vis_annotate.writers.mots import read_mots
 
@@ -145,7 +146,7 @@ def test_shards_merge_when_the_last_one_finishes(synth, dataset, tmp_path):
 
 
 def test_a_run_killed_mid_sequence_resumes_to_the_same_files(synth, dataset, tmp_path, monkeypatch):
-    import vis_annotate.annotate as annotate
+    import vis_annotate.run.sequence as annotate
 
     real, calls = annotate.write_instance_map, []
 
@@ -343,7 +344,7 @@ def test_config_routes_tracker_settings_and_reads_back_from_json(synth, tmp_path
 
 
 def test_help_does_not_import_torch():
-    code = "import sys; from vis_annotate.cli import main; import vis_annotate.runner; print('torch' in sys.modules)"
+    code = "import sys; from vis_annotate.cli import main; import vis_annotate.run.runner; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 

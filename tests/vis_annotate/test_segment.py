@@ -10,7 +10,7 @@ import torch
 from model_weights import save_maskrcnn
 
 from vis_annotate import rle
-from vis_annotate.segment import CocoJsonSegmenter, MaskRCNNSegmenter, build_segmenter
+from vis_annotate.models.segment import CocoJsonSegmenter, MaskRCNNSegmenter, build_segmenter
 from vis_annotate.sources import FolderSource, build_source
 
 H, W = 24, 32

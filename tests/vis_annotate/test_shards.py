@@ -11,12 +11,12 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
 from source_trees import box_detections, write_video
+
 from vis_annotate.cli import main
 from vis_annotate.config import resolve_config
-from vis_annotate.plan import build_plan
-from vis_annotate.runner import parse_shard, run
+from vis_annotate.run.plan import build_plan
+from vis_annotate.run.runner import parse_shard, run
 from vis_annotate.run.shards import assign, frame_weight, frame_weights
 from vis_annotate.sources import FrameOptions
 from vis_annotate.sources.sequence import ImageSequence

@@ -14,7 +14,7 @@ from source_trees import P_RECT_02, P_RECT_03, box_detections, calibration_text,
 
 from insta_dm.kitti import EIGEN_TEST_FILES, read_split_file
 from vis_annotate.cli import main
-from vis_annotate.runner import STATE
+from vis_annotate.run.runner import STATE
 from vis_annotate.sources import EIGEN_TEST_DRIVES, FolderSource, KittiRawSource, StaticFrameRule, build_source
 from vis_annotate.sources.kitti import eigen_test_sequences, read_calibration, rectified_intrinsics
 from vis_annotate.writers.split import read_split, split_sequences

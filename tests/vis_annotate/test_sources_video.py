@@ -11,7 +11,7 @@ from click.testing import CliRunner
 from source_trees import box_detections, panning_frames, write_video
 
 from vis_annotate.cli import main
-from vis_annotate.runner import STATE
+from vis_annotate.run.runner import STATE
 from vis_annotate.sources import VideoSequence, VideoSource, build_source
 from vis_annotate.sources.camera import intrinsics_from_fov
 

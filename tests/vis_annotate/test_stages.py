@@ -13,13 +13,14 @@ import pytest
 import torch
 from click.testing import CliRunner
 from model_weights import save_maskrcnn, save_raft_small
-from synth_runs import dataset_files, synth_config as config
+from synth_runs import dataset_files
+from synth_runs import synth_config as config
 
 from vis_annotate import annotate, runner
 from vis_annotate.cli import main
 from vis_annotate.config import RunConfig, resolve_config
 from vis_annotate.run import threads
-from vis_annotate.runner import STATE, run
+from vis_annotate.run.runner import STATE, run
 from vis_annotate.synth import generate
 
 FRAMES, H, W = 7, 128, 416

@@ -17,12 +17,12 @@ from pycocotools.coco import COCO
 from insta_dm.geometry import inverse_warp_with_depth
 from vis_annotate import synth
 from vis_annotate.cli import main
-from vis_annotate.synth.drive import _BlobPlacement, object_motions
-from vis_annotate.synth.road import Path as RoadPath
-from vis_annotate.synth.road import Road, pose_matrix
-from vis_annotate.synth.street import _EGO, _footprint, _overlap, make_street
-from vis_annotate.synth.textures import Texture, TextureAtlas, periodic_noise
-from vis_annotate.synth.world import Box, Plane, cast_rays, invert_pose, kitti_intrinsics, project_boxes
+from vis_annotate.synth.driving.road import Path as RoadPath
+from vis_annotate.synth.driving.road import Road, pose_matrix
+from vis_annotate.synth.driving.sequence import _BlobPlacement, object_motions
+from vis_annotate.synth.driving.street import _EGO, _footprint, _overlap, make_street
+from vis_annotate.synth.driving.textures import Texture, TextureAtlas, periodic_noise
+from vis_annotate.synth.driving.world import Box, Plane, cast_rays, invert_pose, kitti_intrinsics, project_boxes
 from vis_annotate.writers.mots import read_mots
 
 H, W = 128, 416  # half of KITTI's 256 x 832: the scene is the same, rendering 4x faster

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from vis_annotate.flow.occlusion import non_occluded
 from vis_annotate.instances import Detections
-from vis_annotate.occlusion import non_occluded
 from vis_annotate.track import TrackerConfig, track_sequence
 
 CAR = 3

@@ -19,7 +19,7 @@ from click.testing import CliRunner
 
 from vis_annotate.cli import main
 from vis_annotate.config import resolve_config
-from vis_annotate.runner import run
+from vis_annotate.run.runner import run
 from vis_annotate.synth import generate
 from vis_annotate.viewer import HOST, make_server, write_viewer
 from vis_annotate.viewer.data import mask_polygons, read_tracks_file, review_entries, runs

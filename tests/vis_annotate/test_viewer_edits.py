@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from pycocotools import mask as mask_utils
-
 from synth_runs import synth_config
 from test_fix import tracks
 from test_viewer import browser, css, frame_loaded, wait_for  # noqa: F401 - browser is a fixture
+
 from vis_annotate.cli import main
-from vis_annotate.runner import run
+from vis_annotate.run.runner import run
 from vis_annotate.synth import generate
 from vis_annotate.viewer import HOST, make_server, write_viewer
 

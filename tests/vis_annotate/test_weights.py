@@ -9,7 +9,7 @@ import torch
 from torchvision.models.optical_flow import Raft_Small_Weights, raft_small
 
 from vis_annotate import weights
-from vis_annotate.weights import cached_weights_path, file_record, load_weights, weights_path
+from vis_annotate.models.weights import cached_weights_path, file_record, load_weights, weights_path
 
 
 @pytest.fixture(scope="module")
@@ -125,7 +125,7 @@ def test_weights_of_the_other_model_name_it_and_its_flag(tmp_path):
 def test_maskrcnn_v1_weights_without_the_flag_get_the_hint(tmp_path):
     from model_weights import save_maskrcnn
 
-    from vis_annotate.segment import build_segmenter
+    from vis_annotate.models.segment import build_segmenter
 
     path = save_maskrcnn(tmp_path / "v1.pth", model="v1")
     with pytest.raises(ValueError) as e:

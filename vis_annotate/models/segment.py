@@ -351,12 +351,12 @@ class MaskRCNNSegmenter:
 
     Args:
         weights: a ``state_dict`` file, or None for the COCO_V1 weights' file in the torch hub
-            cache (see :mod:`vis_annotate.weights`).
+            cache (see :mod:`vis_annotate.models.weights`).
         model: ``v1`` (``maskrcnn_resnet50_fpn``) or ``v2`` (``maskrcnn_resnet50_fpn_v2``).
         min_score: detections scored below are dropped.
         mask_threshold: soft masks are binarised at this probability (strictly above).
         classes: COCO category ids to keep.
-        device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (see :class:`~vis_annotate.inference.Runtime`).
+        device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (see :class:`~vis_annotate.models.inference.Runtime`).
         precision: ``fp32``, or ``fp16`` (CUDA autocast).
 
     Raises:

@@ -12,7 +12,7 @@ The state of a sequence lives in ``OUT/.state/<seq>/``:
   inputs give the same digests (a different configuration or a changed frame redoes it).
 - ``failed.json``: the error of the last attempt (removed when it succeeds): *failed*.
 - neither (or a stale ``done.json``): *pending*.
-- ``lock.json``: while a run writes the sequence (:mod:`vis_annotate.lock`).
+- ``lock.json``: while a run writes the sequence (:mod:`vis_annotate.run.lock`).
 
 ``OUT/.state/run.json`` records the configuration of the last run started in OUT, so ``status``
 and ``merge`` need no options but the output folder (:func:`recorded_config`).

@@ -1,21 +1,21 @@
 """The staged batch job: source -> segment -> flow -> occlusion -> track -> write, per sequence.
 
 Sequences are the unit of work. A run records its configuration (``OUT/.state/run.json``), builds
-its plan once (:mod:`vis_annotate.plan`: the sequences, their input digests, which are done),
-checks the stages load (:func:`vis_annotate.stages.check_setup`), annotates each pending sequence
-(:func:`vis_annotate.annotate.annotate_sequence`) and merges. A sequence done with the same
+its plan once (:mod:`vis_annotate.run.plan`: the sequences, their input digests, which are done),
+checks the stages load (:func:`vis_annotate.run.stages.check_setup`), annotates each pending sequence
+(:func:`vis_annotate.run.sequence.annotate_sequence`) and merges. A sequence done with the same
 configuration from the same inputs is skipped (resume); flows are cached by the digest of the flow
 settings, so changing ``--tau`` re-runs only linking and writing. A failing sequence writes
 ``failed.json`` (with the traceback) and the job goes on to the next one; an output that cannot be
 written (no space left, read-only) stops the run with one :class:`OutputError`, the sequence
 being written left pending.
 
-A sequence is written under its lock (``OUT/.state/<seq>/lock.json``, :mod:`vis_annotate.lock`):
+A sequence is written under its lock (``OUT/.state/<seq>/lock.json``, :mod:`vis_annotate.run.lock`):
 a second run that finds a sequence locked leaves it to the run that holds it (``busy`` in the
 summary), and one that finds it done by then skips it. So shards and even overlapping runs
 write each sequence one at a time, and a sequence's ``done.json`` always describes its files.
 SIGTERM stops a run as Ctrl-C does, releasing its locks; worker processes stop when the main
-process dies (:mod:`vis_annotate.workers`).
+process dies (:mod:`vis_annotate.run.workers`).
 
 ``--shard K/N`` takes shard K's share of the input (0-based, as SLURM array and Kubernetes
 Indexed Jobs number their tasks; :func:`parse_shard` reads either from the environment): the
@@ -23,7 +23,7 @@ sequences go to shards by frame count, the same on every machine (:mod:`vis_anno
 ``--jobs J`` runs sequences in parallel
 processes. The dataset-wide files (``youtube_vis.json``, ``train.txt``/``val.txt``,
 ``manifest.json``) are removed before a sequence they list is rewritten and written by
-:func:`~vis_annotate.merge.merge`, which a run calls itself once every sequence of the input is
+:func:`~vis_annotate.run.merge.merge`, which a run calls itself once every sequence of the input is
 done, whichever shard finishes last.
 """
 

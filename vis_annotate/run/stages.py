@@ -125,7 +125,7 @@ def describe(cfg: RunConfig) -> dict[str, dict]:
 def missing_weights(cfg: RunConfig) -> list[str]:
     """What each model stage of ``cfg`` needs and does not find: one message per missing weights
     file (where to put it, or the option that names one), without building any model."""
-    from vis_annotate.weights import weights_path
+    from vis_annotate.models.weights import weights_path
 
     needed = []
     if cfg.segmenter == "maskrcnn":
