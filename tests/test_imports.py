@@ -110,3 +110,13 @@ def test_the_graph_sees_type_only_and_function_level_imports(tmp_path):
 def test_the_top_level_of_vis_annotate_holds_at_most_a_dozen_modules():
     loose = sorted(p.name for p in (ROOT / "vis_annotate").glob("*.py"))
     assert len(loose) <= 12, loose
+
+
+def test_every_package_is_shipped():
+    # pyproject.toml lists the packages by hand: a folder left out works from the checkout (the
+    # editable install finds it) and is missing from a wheel.
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {module_name(init) for package in PACKAGES for init in (ROOT / package).rglob("__init__.py")}
+    assert found - listed == set()
