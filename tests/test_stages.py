@@ -183,7 +183,7 @@ def test_where_the_models_run_and_their_batch_do_not_change_what_a_run_makes(syn
     assert dataclasses.replace(cfg, precision="fp16").sequence_digest() == cfg.sequence_digest()
     raft = dataclasses.replace(cfg, flow="raft")
     assert dataclasses.replace(raft, precision="fp16").flow_digest() != raft.flow_digest()
-    maskrcnn = dataclasses.replace(cfg, segmenter="maskrcnn")
+    maskrcnn = dataclasses.replace(cfg, segmenter="maskrcnn", detections=None)
     fp16 = dataclasses.replace(maskrcnn, precision="fp16")
     assert fp16.sequence_digest() != maskrcnn.sequence_digest() and fp16.flow_digest() == maskrcnn.flow_digest()
     assert RunConfig.from_dict(fp16.to_dict()) == fp16
@@ -199,7 +199,9 @@ def test_where_the_models_run_and_their_batch_do_not_change_what_a_run_makes(syn
 )
 def test_model_options_errors_are_one_line(synth, tmp_path, options, message):
     args = ["run", "--dataset", "folder", "--input", str(synth / "input"), "--output", str(tmp_path), *options]
-    result = CliRunner().invoke(main, [*args, "--detections", str(synth / "detections.json")])
+    if "--segmenter" not in options:  # with Mask R-CNN a detections file would be unused (refused)
+        args += ["--detections", str(synth / "detections.json")]
+    result = CliRunner().invoke(main, args)
     assert result.exit_code == 2 and message in result.output, result.output
     assert result.output.strip().count("\n") == 0 or "Usage:" in result.output
     assert not (tmp_path / "manifest.json").exists()
