@@ -356,7 +356,7 @@ def test_bad_id_maps_and_frame_sizes_fail_before_step_1(small_vis_dataset, tmp_p
     import numpy as np
 
     data = _copy_dataset(small_vis_dataset, tmp_path / "data")
-    name = sorted(p.name for p in (data / "image").iterdir())[0]
+    name = (data / "train.txt").read_text().split()[0]  # a training sequence
     id_map = data / "instances" / name / "000002.png"
     cv2.imwrite(str(id_map), np.zeros((H, W), np.uint8))  # 8-bit: class ids above 255 lost
     frame = data / "image" / name / "000004.jpg"
