@@ -184,7 +184,7 @@ def resume_config(output: str | Path, given: dict[str, Any]) -> TrainConfig:
             raise FileNotFoundError(f"--resume: {run} holds no run (no config.json, no checkpoint)") from None
         saved = load_checkpoint(found[-1][1])["config"]
     except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ValueError(f"{record_path}: not a run's config.json ({type(e).__name__}: {e})") from None
+        raise UserError(f"{record_path}: not a run's config.json ({type(e).__name__}: {e})") from None
     values = {}
     for option in train_options():
         node: Any = saved
@@ -198,7 +198,7 @@ def resume_config(output: str | Path, given: dict[str, Any]) -> TrainConfig:
     changed = sorted(n for n, v in given.items() if n in fixed and n in values and v != values[n])
     if changed:
         detail = ", ".join(f"--{n.replace('_', '-')} {values[n]!r} -> {given[n]!r}" for n in changed)
-        raise ValueError(
+        raise UserError(
             f"--resume: {run} was trained with other options ({detail}); leave them out to continue the run as it was"
         )
     output_given = values.get("output")

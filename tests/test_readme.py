@@ -12,11 +12,12 @@ from pathlib import Path
 import click
 import pytest
 from click.testing import CliRunner
+from conftest import REPO
 
 from insta_dm.cli import main as insta_dm_main
 from vis_annotate.cli import main as vis_annotate_main
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = REPO
 README = ROOT / "README.md"
 PROGRAMS = {"vis-annotate": vis_annotate_main, "insta-dm": insta_dm_main}
 #: Options of other programs the README names in its prose (pip, torchrun).

@@ -23,6 +23,9 @@ from vis_annotate.errors import UserError, error_line
 
 H, W = SMALL
 _PROGRESS = re.compile(r"\d+%\|.*\| *\d+/\d+ \[")  # tqdm's bar
+# What a command prints on its way before it stops: insta-dm train's report (the start lines and
+# one line per epoch) and progress as plain lines (vis_annotate.progress, off a terminal).
+_REPORT = re.compile(r"^(insta-dm train: |data |run |config: | {2}a step at |epoch \d+/\d+|validate epoch |\S+: \d+/\d+ \w+ \()")
 
 
 def _train_args(data: Path, output: Path, *extra: str) -> list[str]:
@@ -33,7 +36,11 @@ def _train_args(data: Path, output: Path, *extra: str) -> list[str]:
 
 def _one_line(result) -> str:
     """The error line of a failed command (and that it is the only line of its output)."""
-    lines = [line for line in result.output.splitlines() if line.strip() and not _PROGRESS.search(line)]
+    lines = [
+        line
+        for line in result.output.splitlines()
+        if line.strip() and not _PROGRESS.search(line) and not _REPORT.match(line)
+    ]
     assert "Traceback" not in result.output
     assert len(lines) == 1, result.output
     return lines[0]
@@ -51,7 +58,7 @@ def test_user_errors_and_os_errors_are_one_line_and_a_bug_keeps_its_traceback(tm
         (ZeroDivisionError("division by zero"), 1),
     ]:
 
-        def fail(cfg, error=error):
+        def fail(cfg, error=error, **_):
             raise error
 
         monkeypatch.setattr(insta_dm.train, "train", fail)

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from model_weights import save_raft_small
+from model_weights import save_maskrcnn, save_raft_small
 from source_trees import P_RECT_02, P_RECT_03, kitti_K, write_kitti_raw
 
 from vis_annotate.cli import main
@@ -24,6 +24,13 @@ def raw(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("kitti_raw_models")
     write_kitti_raw(root, {DRIVE: [0, 30, 60]})
     return root
+
+
+@pytest.fixture(scope="module")
+def maskrcnn(tmp_path_factory) -> list[str]:
+    """Options giving the preset's Mask R-CNN good weights, so that only the flow's can be at fault
+    (every missing weights file is named before any model loads)."""
+    return ["--segmenter-weights", str(save_maskrcnn(tmp_path_factory.mktemp("maskrcnn") / "v2.pth", model="v2"))]
 
 
 def kitti_run(raw: Path, out: Path, *options: str):
@@ -111,24 +118,24 @@ def test_missing_weights_are_one_clear_error(raw, tmp_path):
     one_line_error(result, "RAFT weights file", str(missing), "does not exist")
 
 
-def test_corrupt_weights_are_one_clear_error(raw, tmp_path):
+def test_corrupt_weights_are_one_clear_error(raw, tmp_path, maskrcnn):
     garbage = tmp_path / "garbage.pth"
     garbage.write_bytes(b"this is not a checkpoint" * 20)
     result = kitti_run(raw, tmp_path / "out", "--flow", "dis", "--segmenter-weights", str(garbage))
     one_line_error(result, str(garbage), "not a Mask R-CNN v2 state_dict")
-    result = kitti_run(raw, tmp_path / "out", "--flow", "raft", "--raft-weights", str(garbage))
+    result = kitti_run(raw, tmp_path / "out", "--flow", "raft", "--raft-weights", str(garbage), *maskrcnn)
     one_line_error(result, str(garbage), "not a RAFT raft_large state_dict")
     assert not list((tmp_path / "out").glob(".state/*/done.json"))
 
 
-def test_truncated_weights_and_weights_of_another_model_are_one_clear_error(raw, tmp_path):
+def test_truncated_weights_and_weights_of_another_model_are_one_clear_error(raw, tmp_path, maskrcnn):
     raft = save_raft_small(tmp_path / "raft_small.pth")
     truncated = tmp_path / "truncated.pth"
     truncated.write_bytes(raft.read_bytes()[: raft.stat().st_size - 100])
-    options = ["--flow", "raft", "--raft-model", "raft_small", "--raft-weights", str(truncated)]
+    options = ["--flow", "raft", "--raft-model", "raft_small", "--raft-weights", str(truncated), *maskrcnn]
     result = kitti_run(raw, tmp_path / "out", *options)
     one_line_error(result, str(truncated), "not a RAFT raft_small state_dict torch can load safely")
-    result = kitti_run(raw, tmp_path / "out", "--flow", "raft", "--raft-weights", str(raft))  # raft_large
+    result = kitti_run(raw, tmp_path / "out", "--flow", "raft", "--raft-weights", str(raft), *maskrcnn)  # raft_large
     one_line_error(result, str(raft), "not the weights of this RAFT raft_large model", "entries missing")
     result = kitti_run(raw, tmp_path / "out", "--flow", "dis", "--segmenter-weights", str(raft))
     one_line_error(result, str(raft), "not the weights of this Mask R-CNN v2 model")

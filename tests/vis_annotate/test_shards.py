@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import REPO
 from source_trees import box_detections, write_video
 
 from vis_annotate.cli import main
@@ -22,7 +23,7 @@ from vis_annotate.sources import FrameOptions
 from vis_annotate.sources.sequence import ImageSequence
 from vis_annotate.sources.video import VideoSequence
 
-DOCS = Path(__file__).resolve().parents[1] / "docs"
+DOCS = REPO / "docs"
 
 
 def loads(weights, shards, count):

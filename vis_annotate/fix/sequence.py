@@ -37,6 +37,7 @@ from vis_annotate.classes import COCO_NAMES, DEFAULT_CLASS_MAP, mots_class_id
 from vis_annotate.fix.edits import Edit, EditError
 from vis_annotate.instances import TrackedSequence, TrackInfo
 from vis_annotate.masks import BoxedMask
+from vis_annotate.writers.mots import split_object_id
 
 __all__ = ["Cell", "SequenceTracks", "read_sequence"]
 
@@ -338,7 +339,7 @@ def read_sequence(out: str | Path, name: str, class_map: Mapping[int, int] = DEF
         if ids.shape != (height, width):
             raise ValueError(f"{path}: {ids.shape[1]}x{ids.shape[0]}, the sequence is {width}x{height}")
         for value in np.unique(ids[ids > 0]):
-            tid = int(value) % 1000
+            _, tid = split_object_id(int(value))
             if tid not in by_track:
                 raise ValueError(f"{path}: track {tid} is not in {state / 'ytvis.json'}")
             ann = by_track[tid]

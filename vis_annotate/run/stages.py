@@ -155,12 +155,16 @@ def missing_weights(cfg: RunConfig) -> list[str]:
 def check_setup(cfg: RunConfig, sequences: Sequence[PlannedSequence]) -> None:
     """Build the stages, and check an imported detections file names frames of ``sequences``.
 
-    Every weights file the stages need is looked for first, and all that are missing are named in
-    one error, before any model is built.
+    The device and precision are checked first, then every weights file the stages need is looked
+    for, and all that are missing are named in one error, before any model is built.
 
     Raises:
         ValueError, FileNotFoundError: with the file and what is wrong.
     """
+    if cfg.runs_models:  # where the models would run first: a machine without the device needs no weights
+        from vis_annotate.models.inference import Runtime
+
+        Runtime.resolve(cfg.device, cfg.precision)
     if missing := missing_weights(cfg):
         raise FileNotFoundError("; ".join(missing) + " (weights are never downloaded)")
     flow_method(cfg)
