@@ -93,7 +93,7 @@ def test_evaluate_with_a_checkpoint_against_ground_truth(predictor, small_checkp
     args = ["evaluate", "depth", "--checkpoint", str(small_checkpoint), "--images", str(small_vis_dataset)]
     result = CliRunner().invoke(main, [*args, "--gt", str(gt), "--json", "--device", "cpu"])
     assert result.exit_code == 0, result.output
-    report = json.loads(result.output)
+    report = json.loads(result.stdout)  # progress lines go to stderr
     assert report["count"] == 9
     assert report["abs_rel"] < 1e-5 and report["a1"] == 1.0
     assert "object" in json.dumps(report["extra"])  # the dataset's instances split the metrics
