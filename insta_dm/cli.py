@@ -98,7 +98,9 @@ def main(verbose: bool) -> None:
     "--forward-mask/--no-forward-mask", default=True, show_default=True, help="the authors' forward-warp validity mask"
 )
 @click.option("--threads", type=int, default=1, show_default=True, help="torch CPU threads (0: one per core)")
-@click.option("--min-depth", type=float, default=0.1, show_default=True, help="DepthNet's smallest depth")
+@click.option(
+    "--min-depth", type=float, default=0.01, show_default=True, help="DepthNet's smallest depth (network units)"
+)
 @click.option("--max-depth", type=float, default=100.0, show_default=True, help="DepthNet's largest depth")
 @click.option("--device", default="auto", show_default=True, help="auto, cpu, cuda, cuda:N")
 @click.option("--amp/--no-amp", default=True, show_default=True, help="mixed precision on CUDA")

@@ -88,7 +88,9 @@ class TrainConfig:
         threads: torch's intra-op CPU threads (0: torch's default, one per core). One thread is
             the default: on a loaded 2-core machine a step ran 3-5x slower with two (bench/train_step.py).
         min_depth, max_depth: DepthNet's output range, in the unit of the learnt translations (the
-            sigmoid disparity spans ``1 / max_depth .. 1 / min_depth``).
+            sigmoid disparity spans ``1 / max_depth .. 1 / min_depth``). 0.01 by default: from
+            scratch the depth scale follows Pose-Nets' small initial translations down, and with
+            0.1 the near surfaces sat on the floor (docs/BENCHMARKS.md, the ablation).
         objective: how the loss is computed (weights, instances, object warp, forward-warp upscale).
         resume: continue the run in ``output`` from its last checkpoint.
     """
@@ -117,7 +119,7 @@ class TrainConfig:
     arch: str = "resnet18"
     pretrained: str | None = "auto"
     threads: int = 1
-    min_depth: float = 0.1
+    min_depth: float = 0.01
     max_depth: float = 100.0
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
     resume: bool = False
@@ -142,6 +144,9 @@ class TrainConfig:
     def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
         """The inverse of :meth:`to_dict`."""
         values = dict(values)
+        # Runs written before the depth range was an option trained with DepthNet's old 0.1 .. 100.
+        values.setdefault("min_depth", 0.1)
+        values.setdefault("max_depth", 100.0)
         objective = dict(values.pop("objective", {}))
         weights = LossWeights(**objective.pop("weights", {}))
         return cls(**values, objective=ObjectiveConfig(weights=weights, **objective))

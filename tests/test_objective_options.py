@@ -186,3 +186,6 @@ def test_depth_range_reaches_the_depth_net():
     net = build_model(cfg).depth_net
     assert (net.min_depth, net.max_depth) == (0.01, 50.0)
     assert TrainConfig.from_dict(cfg.to_dict()).min_depth == 0.01
+    old = {k: v for k, v in cfg.to_dict().items() if k not in ("min_depth", "max_depth")}
+    assert TrainConfig.from_dict(old).min_depth == 0.1  # a run from before the option: DepthNet's old range
+    assert TrainConfig(data="-", output="-").min_depth == 0.01
