@@ -92,7 +92,9 @@ class TrainConfig:
         threads: torch's intra-op CPU threads (0: torch's default, one per core). One thread is
             the default: on a loaded 2-core machine a step ran 3-5x slower with two (bench/train_step.py).
         min_depth, max_depth: DepthNet's output range, in the unit of the learnt translations (the
-            sigmoid disparity spans ``1 / max_depth .. 1 / min_depth``).
+            sigmoid disparity spans ``1 / max_depth .. 1 / min_depth``). 0.01 by default: from
+            scratch the depth scale follows Pose-Nets' small initial translations down, and with
+            0.1 the near surfaces sat on the floor (docs/BENCHMARKS.md, the ablation).
         objective: how the loss is computed (weights, instances, object warp, forward-warp upscale).
         resume: continue the run in ``output`` from its last checkpoint.
     """
@@ -136,7 +138,7 @@ class TrainConfig:
         "line), imagenet (the cache, required), a state_dict file, or none",
     )
     threads: int = _setting(1, "torch CPU threads (0: one per core)", low=0)
-    min_depth: float = _setting(0.1, "DepthNet's smallest depth", above=0.0)
+    min_depth: float = _setting(0.01, "DepthNet's smallest depth (network units)", above=0.0)
     max_depth: float = _setting(100.0, "DepthNet's largest depth", above=0.0)
     objective: ObjectiveConfig = field(default_factory=ObjectiveConfig)
     resume: bool = _setting(False, "continue the run in --output from its last checkpoint")
@@ -166,6 +168,9 @@ class TrainConfig:
     def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
         """The inverse of :meth:`to_dict`."""
         values = dict(values)
+        # Runs written before the depth range was an option trained with DepthNet's old 0.1 .. 100.
+        values.setdefault("min_depth", 0.1)
+        values.setdefault("max_depth", 100.0)
         objective = dict(values.pop("objective", {}))
         weights = LossWeights(**objective.pop("weights", {}))
         return cls(**values, objective=ObjectiveConfig(weights=weights, **objective))
