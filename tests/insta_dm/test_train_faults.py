@@ -100,6 +100,8 @@ def test_an_interrupt_checkpoints_the_last_step_and_resume_continues_exactly(
         return forward(self, batch, **kw)
 
     monkeypatch.setattr(InstaDM, "forward", interrupted)
+    # What the process had before (SIG_IGN where it was started in the background, as nohup and CI do).
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     run_dir = tmp_path / "parts"
     args = _train_args(small_vis_dataset, run_dir, "--epochs", "2", "--epoch-size", "2")
     result = CliRunner().invoke(main, args)
@@ -110,7 +112,7 @@ def test_an_interrupt_checkpoints_the_last_step_and_resume_continues_exactly(
     assert [r["step"] for r in _rows(run_dir)] == [1, 2, 3]
     assert not (run_dir / "lock.json").exists()
     monkeypatch.setattr(InstaDM, "forward", forward)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+    assert {s: signal.getsignal(s) for s in handlers} == handlers  # handlers restored
 
     resumed = CliRunner().invoke(main, [*args, "--resume"])
     assert resumed.exit_code == 0, resumed.output
