@@ -13,18 +13,18 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-__all__ = ["FlowConfig", "RAFT_ITERS", "flow_fields"]
+__all__ = ["FlowConfig", "RAFT_ITERS", "flow_fields", "stage_setting"]
 
 RAFT_ITERS = 12
 """RAFT's recurrent refinements (torchvision's default, the KITTI-fine-tuned model's)."""
 
 
-def _setting(
+def stage_setting(
     default: Any, help: str, *, choices: tuple[str, ...] = (), path: bool = False, cli: bool = True, each: bool = False
 ) -> Any:
-    """A setting: its default, help text, the values it may take, whether it names a file, whether
-    the command line offers it, and whether each preset sets its own (``each``: the default tells
-    little)."""
+    """A setting of a stage (the flow's here, the segmenter's in :mod:`vis_annotate.models.config`):
+    its default, help text, the values it may take, whether it names a file, whether the command line
+    offers it, and whether each preset sets its own (``each``: the default tells little)."""
     metadata = {"help": help, "choices": choices, "path": path, "cli": cli, "each_preset": each}
     return field(default=default, metadata=metadata)
 
@@ -42,12 +42,12 @@ class FlowConfig:
         raft_iters: RAFT's recurrent refinements.
     """
 
-    flow: str = _setting("dis", "optical flow", choices=("dis", "raft"), each=True)
-    dis_preset: str = _setting("medium", "DIS speed/quality", choices=("ultrafast", "fast", "medium"))
-    raft_model: str = _setting("raft_large", "RAFT model", choices=("raft_large", "raft_small"))
-    raft_weights: str | None = _setting(None, "RAFT state_dict file", path=True)
-    raft_weights_name: str | None = _setting(None, "torchvision weights entry of the cached RAFT file", cli=False)
-    raft_iters: int = _setting(RAFT_ITERS, "RAFT refinement iterations")
+    flow: str = stage_setting("dis", "optical flow", choices=("dis", "raft"), each=True)
+    dis_preset: str = stage_setting("medium", "DIS speed/quality", choices=("ultrafast", "fast", "medium"))
+    raft_model: str = stage_setting("raft_large", "RAFT model", choices=("raft_large", "raft_small"))
+    raft_weights: str | None = stage_setting(None, "RAFT state_dict file", path=True)
+    raft_weights_name: str | None = stage_setting(None, "torchvision weights entry of the cached RAFT file", cli=False)
+    raft_iters: int = stage_setting(RAFT_ITERS, "RAFT refinement iterations")
 
     #: The settings that decide the flows of each method (besides the method and the frames).
     METHOD_FIELDS: ClassVar[dict[str, tuple[str, ...]]] = {

@@ -9,20 +9,12 @@ heavy, so ``--help`` stays fast.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from dataclasses import dataclass
+from typing import ClassVar
+
+from vis_annotate.flow.config import stage_setting
 
 __all__ = ["SegmentConfig", "segment_fields"]
-
-
-def _setting(
-    default: Any, help: str, *, choices: tuple[str, ...] = (), path: bool = False, cli: bool = True, each: bool = False
-) -> Any:
-    """A setting: its default, help text, the values it may take, whether it names a file, whether
-    the command line offers it, and whether each preset sets its own (``each``: the default tells
-    little)."""
-    metadata = {"help": help, "choices": choices, "path": path, "cli": cli, "each_preset": each}
-    return field(default=default, metadata=metadata)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -38,11 +30,11 @@ class SegmentConfig:
         segmenter_weights: a Mask R-CNN ``state_dict`` file; None: the torchvision cache.
     """
 
-    segmenter: str = _setting("coco-json", "instance segmenter", choices=("coco-json", "maskrcnn"), each=True)
-    detections: str | None = _setting(None, "COCO JSON of detections (segmenter coco-json)", path=True)
-    min_score: float = _setting(0.5, "drop detections scored below")
-    segmenter_model: str = _setting("v2", "Mask R-CNN ResNet-50 FPN", choices=("v1", "v2"))
-    segmenter_weights: str | None = _setting(None, "Mask R-CNN state_dict file", path=True)
+    segmenter: str = stage_setting("coco-json", "instance segmenter", choices=("coco-json", "maskrcnn"), each=True)
+    detections: str | None = stage_setting(None, "COCO JSON of detections (segmenter coco-json)", path=True)
+    min_score: float = stage_setting(0.5, "drop detections scored below")
+    segmenter_model: str = stage_setting("v2", "Mask R-CNN ResNet-50 FPN", choices=("v1", "v2"))
+    segmenter_weights: str | None = stage_setting(None, "Mask R-CNN state_dict file", path=True)
 
     #: The settings each segmenter uses (besides the method, ``min_score`` and the classes).
     METHOD_FIELDS: ClassVar[dict[str, tuple[str, ...]]] = {
