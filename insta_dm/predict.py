@@ -35,6 +35,7 @@ from insta_dm.odometry import write_poses
 from insta_dm.synthesis import background_mask, forward_project
 from insta_dm.visualize import colorize_disparity, with_depth_bar
 from vis_annotate.errors import UserError
+from vis_annotate.models.weights import state_dict_differences
 from vis_annotate.writers.atomic import output_errors
 
 __all__ = ["Predictor", "Frames", "read_input", "predict", "depth_samples", "write_ply"]
@@ -149,13 +150,11 @@ def _check_weights_fit(path: Path, cfg: TrainConfig, expected: dict, found) -> N
     model its configuration describes (another architecture, a missing key, a layer of another shape)."""
     if not isinstance(found, dict):
         raise UserError(f"{path}: the checkpoint's model is a {type(found).__name__}, not a state_dict")
-    missing = [k for k in expected if k not in found]
-    unexpected = [k for k in found if k not in expected]
+    missing, unexpected, other = state_dict_differences(expected, found)
     shapes = [
         f"{k} is {list(getattr(found[k], 'shape', [type(found[k]).__name__]))} in the checkpoint, "
-        f"{list(v.shape)} in the model"
-        for k, v in expected.items()
-        if k in found and (not isinstance(found[k], torch.Tensor) or found[k].shape != v.shape)
+        f"{list(expected[k].shape)} in the model"
+        for k in other
     ]
     problems = []
     if missing:

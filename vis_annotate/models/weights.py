@@ -23,7 +23,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-__all__ = ["cached_weights_path", "weights_path", "load_weights", "file_sha256", "file_record"]
+__all__ = ["cached_weights_path", "weights_path", "load_weights", "state_dict_differences", "file_sha256", "file_record"]
 
 _HASH_IN_NAME = re.compile(r"-([a-f0-9]{8,})\.")  # torch.hub's convention for checkpoint names
 
@@ -124,15 +124,26 @@ def load_weights(
     return net
 
 
-def _mismatch(expected: dict, found: dict) -> str:
-    """What keeps ``found`` from loading into a model whose ``state_dict`` is ``expected`` ('' if nothing)."""
+def state_dict_differences(expected: dict, found: dict) -> tuple[list[str], list[str], list[str]]:
+    """What keeps ``found`` from loading into a model whose ``state_dict`` is ``expected``: the keys
+    missing from it (BatchNorm's ``num_batches_tracked`` counters aside), its keys the model does
+    not have, and the keys whose value is not a tensor of the model's shape."""
+    import torch
+
     missing = [k for k in expected if k not in found and not k.endswith("num_batches_tracked")]
     unexpected = [k for k in found if k not in expected]
     shapes = [
-        f"{k} {tuple(found[k].shape)} instead of {tuple(v.shape)}"
+        k
         for k, v in expected.items()
-        if k in found and found[k].shape != v.shape
+        if k in found and (not isinstance(found[k], torch.Tensor) or found[k].shape != v.shape)
     ]
+    return missing, unexpected, shapes
+
+
+def _mismatch(expected: dict, found: dict) -> str:
+    """What keeps ``found`` from loading into a model whose ``state_dict`` is ``expected`` ('' if nothing)."""
+    missing, unexpected, other = state_dict_differences(expected, found)
+    shapes = [f"{k} {tuple(getattr(found[k], 'shape', ()))} instead of {tuple(expected[k].shape)}" for k in other]
     parts = []
     if missing:
         parts.append(f"{len(missing)} of its {len(expected)} entries missing, e.g. {missing[0]!r}")
