@@ -6,8 +6,8 @@ Apart from the training loop (:mod:`insta_dm.train`) so that whatever reads a ch
 
 Every setting has one home: its dataclass field, which gives its default, and for
 :class:`TrainConfig` also its help text and valid range. ``insta-dm train``'s options are made from
-these fields (:func:`train_options`), those of the objective (:class:`~insta_dm.model.ObjectiveConfig`,
-:class:`~insta_dm.model.LossWeights`) from their fields with the help text of
+these fields (:func:`train_options`), those of the objective (:class:`~insta_dm.settings.ObjectiveConfig`,
+:class:`~insta_dm.settings.LossWeights`) from their fields with the help text of
 :data:`OBJECTIVE_HELP` and :data:`WEIGHT_HELP`.
 """
 
@@ -18,12 +18,13 @@ import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from insta_dm.model import BALANCES, InstaDM, LossWeights, ObjectiveConfig
-from insta_dm.models import ARCHS
-from insta_dm.synthesis import OBJECT_WARPS
+from insta_dm.settings import ARCHS, BALANCES, OBJECT_WARPS, LossWeights, ObjectiveConfig
 from vis_annotate.errors import UserError
+
+if TYPE_CHECKING:
+    from insta_dm.model import InstaDM
 
 __all__ = [
     "TrainConfig",
@@ -178,6 +179,7 @@ class TrainConfig:
 
 def build_model(cfg: TrainConfig) -> InstaDM:
     """DepthNet, Ego-PoseNet and Obj-PoseNet as the configuration says, around the objective."""
+    from insta_dm.model import InstaDM
     from insta_dm.models import build_depth_net, build_pose_net
 
     pretrained, _ = resolve_init(cfg.pretrained, cfg.arch)
@@ -228,7 +230,7 @@ def _check(flag: str, value: Any, metadata: Mapping[str, Any]) -> None:
 
 
 #: Help text of the objective's settings the command line offers (their defaults are
-#: :class:`~insta_dm.model.ObjectiveConfig`'s).
+#: :class:`~insta_dm.settings.ObjectiveConfig`'s).
 OBJECTIVE_HELP = {
     "instances": "instance masks (--no-instances: the whole image as background, the ablation's baseline)",
     "object_warp": "how object regions are synthesised: the paper's forward projection, or inverse warping",
@@ -240,7 +242,7 @@ OBJECTIVE_HELP = {
 }
 #: Objective fields offered under another option name than their own (``--objective paper|authors``).
 OPTION_NAMES = {"balance": "objective"}
-#: Help text of the loss weights, offered as ``--<term>-weight`` (defaults: :class:`~insta_dm.model.LossWeights`).
+#: Help text of the loss weights, offered as ``--<term>-weight`` (defaults: :class:`~insta_dm.settings.LossWeights`).
 WEIGHT_HELP = {
     "photometric": "lambda_p",
     "geometric": "lambda_g",

@@ -9,7 +9,7 @@ target), batched as four directed views so every network runs once per step.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
@@ -25,9 +25,9 @@ from insta_dm.losses import (
     translation_prior,
     translation_prior_loss,
 )
+from insta_dm.settings import BALANCES, TERMS, LossWeights, ObjectiveConfig
 from insta_dm.shapes import check_shape
 from insta_dm.synthesis import (
-    OBJECT_WARPS,
     ForwardProjection,
     InstancePixels,
     Synthesis,
@@ -39,76 +39,6 @@ from insta_dm.synthesis import (
 )
 
 __all__ = ["LossWeights", "ObjectiveConfig", "StepOutput", "InstaDM", "TERMS", "BALANCES"]
-
-#: The loss terms, in the order the paper lists them.
-TERMS = ("photometric", "geometric", "smoothness", "translation", "height")
-
-#: How the terms are reduced (:class:`ObjectiveConfig`): as the paper writes them, or as the
-#: authors' released code (on which the paper's loss weights were tuned) computes them.
-BALANCES = ("paper", "authors")
-
-
-@dataclass(frozen=True)
-class LossWeights:
-    """``lambda_p, lambda_g, lambda_s, lambda_t, lambda_h``: the paper's 2.0 / 1.0 / 0.1 / 0.1 / 0.02."""
-
-    photometric: float = 2.0
-    geometric: float = 1.0
-    smoothness: float = 0.1
-    translation: float = 0.1
-    height: float = 0.02
-
-    def __post_init__(self) -> None:
-        for name in TERMS:
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"loss weight {name} must be >= 0, got {getattr(self, name)}")
-
-
-@dataclass(frozen=True)
-class ObjectiveConfig:
-    """How the loss is computed.
-
-    Attributes:
-        weights: the loss weights.
-        instances: use the instance masks (False: the whole image is background, the ablation's
-            baseline; Obj-PoseNet and the object terms are then unused).
-        object_warp: ``"forward"`` (the paper: objects inverse-warped from the ego-motion
-            forward-projected view) or ``"inverse"`` (objects inverse-warped from the source with ego
-            and object motion chained: the ablation's "inverse" row).
-        upscale: forward projection's depth pre-upsampling factor alpha.
-        gamma: SSIM share of the photometric error.
-        height_prior: initial ``p_h`` in the network's depth unit (0.02, the official code's).
-        balance: ``"paper"`` (default, chosen by the ablation: docs/BENCHMARKS.md) or ``"authors"``.
-            ``"paper"``: ``L_p`` and ``L_g`` the masked means over the four directed views,
-            ``1 - SSIM``, squared smoothness (the paper's text); ``"authors"``: the released code's
-            reduction, ``L_p`` and ``L_g`` the sums of the four directed views' means,
-            ``(1 - SSIM) / 2``, L1 smoothness summed over the three frames (``L_t`` and ``L_h``
-            are the same in both).
-        auto_mask: the authors' auto-mask (their ``--with-auto-mask``): a pixel counts only where
-            the synthesised view matches the target better (mean L1) than the unwarped source does,
-            which drops what moves with the camera and textureless regions.
-        forward_mask: the authors' forward-warp validity mask: a pixel counts only where the
-            source, forward-projected by ego-motion, reaches it (drops disocclusions and pixels
-            entering the view).
-    """
-
-    weights: LossWeights = field(default_factory=LossWeights)
-    instances: bool = True
-    object_warp: str = "forward"
-    upscale: int = 2
-    gamma: float = 0.85
-    height_prior: float = 0.02
-    balance: str = "paper"
-    auto_mask: bool = True
-    forward_mask: bool = True
-
-    def __post_init__(self) -> None:
-        if self.object_warp not in OBJECT_WARPS:
-            raise ValueError(f"object_warp: expected one of {OBJECT_WARPS}, got {self.object_warp!r}")
-        if self.balance not in BALANCES:
-            raise ValueError(f"objective: expected one of {BALANCES}, got {self.balance!r}")
-        if not 0 <= self.gamma <= 1:
-            raise ValueError(f"gamma: expected a value in [0, 1], got {self.gamma}")
 
 
 @dataclass

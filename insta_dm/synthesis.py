@@ -40,6 +40,7 @@ from torch import Tensor
 
 from insta_dm.geometry import binarize_mask, forward_warp, inverse_warp, inverse_warp_at, inverse_warp_with_depth
 from insta_dm.losses import depth_inconsistency
+from insta_dm.settings import OBJECT_WARPS
 from insta_dm.shapes import check_shape
 
 __all__ = [
@@ -53,8 +54,6 @@ __all__ = [
     "synthesize_instances",
     "compose",
 ]
-
-OBJECT_WARPS = ("forward", "inverse")
 
 
 def background_mask(masks_a: Tensor, masks_b: Tensor) -> Tensor:

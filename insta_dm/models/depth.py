@@ -17,11 +17,11 @@ from torch import Tensor, nn
 
 from insta_dm.models.dispresnet import DispResNetDecoder, DispResNetEncoder
 from insta_dm.models.resnet import ResNetEncoder, load_encoder_weights
+from insta_dm.settings import ARCHS
 from insta_dm.shapes import check_shape
 
 __all__ = ["ARCHS", "SIZE_MULTIPLE", "DepthDecoder", "DepthNet", "build_depth_net"]
 
-ARCHS = ("resnet18", "dispresnet")
 SIZE_MULTIPLE = 32
 """Input heights and widths must be multiples of this (the encoders' total stride)."""
 

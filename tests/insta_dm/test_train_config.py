@@ -13,6 +13,17 @@ def test_predict_does_not_import_the_training_loop():
     assert result.stdout.strip() == "False"
 
 
+def test_help_loads_without_torch():
+    code = (
+        "import sys; from click.testing import CliRunner; from insta_dm.cli import main; "
+        "r = [CliRunner().invoke(main, a) for a in (['--help'], ['train', '--help'], ['evaluate', 'depth', '--help'])]; "
+        "print([x.exit_code for x in r], 'torch' in sys.modules)"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[0, 0, 0] False"
+
+
 def _command_defaults() -> dict:
     import click
 
