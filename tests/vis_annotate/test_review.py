@@ -216,10 +216,11 @@ def test_doubt_keeps_order_and_stays_below_one():
 
 def test_near_tau_is_above_tau_and_leftover_links_are_below_tau():
     config = TrackerConfig()  # tau 0.5, tau_leftover 0.2
-    links = [Link(1, 7, 0.53, 0.0, 0.9), Link(3, 7, 0.40, 0.0, 0.9), Link(5, 7, 0.95, 0.0, 0.9)]
+    # Two tracks (two places: on one track, the later entry would be a repeat at half its doubt).
+    links = [Link(1, 7, 0.53, 0.0, 0.9), Link(3, 8, 0.40, 0.0, 0.9), Link(5, 7, 0.95, 0.0, 0.9)]
     scene = Scene(frames=7, boxes=[Box(CAR, x=5, y=10, w=30, h=16, vx=3)])
     tracked, _ = review_of(scene)
-    review = review_list(tracked, [], {7: 1}, links, config, ReviewRules())
+    review = review_list(tracked, [], {7: 1, 8: 2}, links, config, ReviewRules())
     near, below = only(review, "near_tau"), only(review, "below_tau")
     assert near["frame"] == 1 and "0.03 above tau 0.50" in near["message"]
     assert near["doubt"] == pytest.approx(1 - 0.03 / 0.1, abs=1e-4)
@@ -259,3 +260,35 @@ def test_fragment_a_track_that_starts_where_another_was_lost():
     # 14 frames at 1 px a frame, in sizes of sqrt(30 * 16) pixels
     assert entry["detail"]["distance"] == pytest.approx(14 / (30 * 16) ** 0.5, abs=0.02)
     assert entry["doubt"] == pytest.approx(1 - entry["detail"]["distance"] / 3, abs=1e-3)
+
+
+def test_one_place_one_entry_first():
+    # Track 1: a close runner-up at frame 10 (raw doubt 1, reads 0.9), a near-tau link at frame 13
+    # (doubt 0.7) and one at frame 30 (0.6); track 2: a near-tau link at frame 12 (0.5). Frame 13 is
+    # 3 frames from the worse entry of its track: a repeat, at half its doubt, listed after the
+    # other places; frame 30 is its own place, and so is track 2's frame 12 (another track).
+    links = [
+        Link(10, 7, 0.80, 0.80, 0.9),
+        Link(13, 7, 0.53, 0.00, 0.9),
+        Link(20, 7, 0.95, 0.00, 0.9),  # a sure link between: frame 30 is a run of its own
+        Link(30, 7, 0.54, 0.00, 0.9),
+        Link(12, 8, 0.55, 0.00, 0.9),
+    ]
+    scene = Scene(frames=7, boxes=[Box(CAR, x=5, y=10, w=30, h=16, vx=3)])
+    tracked, _ = review_of(scene)
+    review = review_list(tracked, [], {7: 1, 8: 2}, links, TrackerConfig(), ReviewRules())
+    assert [(e["kind"], e["track"], e["frame"]) for e in review] == [
+        ("close_margin", 1, 10),
+        ("near_tau", 1, 30),
+        ("near_tau", 2, 12),
+        ("near_tau", 1, 13),
+    ]
+    repeat = review[-1]
+    assert repeat["doubt"] == pytest.approx(0.5 * 0.7, abs=1e-4)
+    assert repeat["detail"]["repeats"] == 10 and "frame 10" in repeat["message"]
+    assert all("repeats" not in e["detail"] for e in review[:3])
+    # apart=2: frame 13 is a place of its own, listed by its doubt; repeat=1 keeps every doubt.
+    apart = review_list(tracked, [], {7: 1, 8: 2}, links, TrackerConfig(), ReviewRules(apart=2))
+    assert [(e["track"], e["frame"], e["doubt"]) for e in apart][1] == (1, 13, pytest.approx(0.7, abs=1e-4))
+    kept = review_list(tracked, [], {7: 1, 8: 2}, links, TrackerConfig(), ReviewRules(repeat=1.0))
+    assert [e["frame"] for e in kept] == [10, 13, 30, 12]

@@ -45,9 +45,18 @@ The four link rules report each run of consecutive flagged links of a track once
 link (the earliest on a tie), with the run's length in ``detail`` (``links``) and its first and
 last frame in the message: a thin object whose every link is near ``tau`` is one entry, not forty.
 
+One place, one entry first: the list is sorted, and then an entry of a track within ``apart`` frames
+of a worse entry of the same track (a person who opens the worse one sees it: the viewer shows the
+frames around an entry) keeps ``repeat`` (a half) of its doubt, with the worse entry's frame in its
+``detail`` (``repeats``), and the list is sorted again (stable). Many rules flag one crossing (a
+close runner-up, a link near tau, the flow missing it, a class seen once, an interpolated gap):
+before this rule, the top ten entries of a sequence pointed at three or four places; a person who
+fixes the first had nothing left to do at the others (bench/review_value.py, docs/BENCHMARKS.md).
+
 Entries are ``{"kind", "track", "frame", "doubt", "message", "detail"}``: ``track`` the final
 (renumbered by size) id, ``frame`` the 0-based index, ``detail`` the numbers behind the doubt. The
-list is sorted by doubt, worst first (ties: as above, then by frame, track, kind). It goes into
+list is sorted by doubt, worst first (ties: as above, then by frame, track, kind), after the repeats
+lost half their doubt. It goes into
 ``OUT/.state/<seq>/done.json`` and ``manifest.json`` (``sequences.<seq>.review``); the viewer
 shows it.
 """
@@ -114,12 +123,19 @@ class ReviewRules:
         few_frames: a track shorter than this many frames is ``short_track``.
         fragment_gate: a track starting within this many object sizes of where another was last
             seen is a ``fragment``.
+        apart: entries of one track at most this many frames apart are one place (the worst one
+            is listed first; a person who opens it sees the others' frames too).
+        repeat: the share of its doubt an entry keeps when a worse entry of its place is listed
+            (0: every place's first entry before any repeat; the top 20 did not move between 0
+            and 0.5 on the tuning seeds).
     """
 
     margin: float = 0.1
     near_tau: float = 0.1
     few_frames: int = 5
     fragment_gate: float = 3.0
+    apart: int = 5
+    repeat: float = 0.5
 
 
 def review_list(
@@ -159,7 +175,30 @@ def review_list(
     for track in tracks:
         if track.uid in ids:
             entries += _class_changes(track, infos[ids[track.uid]])
-    return [entry for _, entry in sorted(entries, key=lambda item: item[0])]
+    ranked = [entry for _, entry in sorted(entries, key=lambda item: item[0])]
+    return _places_first(ranked, rules.apart, rules.repeat)
+
+
+def _places_first(ranked: Sequence[dict[str, Any]], apart: int, repeat: float) -> list[dict[str, Any]]:
+    """The sorted list with each repeat (an entry within ``apart`` frames of a worse entry of its
+    track) at ``repeat`` times its doubt, sorted again by doubt (stable)."""
+    firsts: dict[int, list[int]] = {}  # track -> frames of the entries that open a place
+    out = []
+    for entry in ranked:
+        opened = firsts.setdefault(entry["track"], [])
+        near = [f for f in opened if abs(f - entry["frame"]) <= apart]
+        if not near:
+            opened.append(entry["frame"])
+            out.append(entry)
+            continue
+        at = min(near, key=lambda f: (abs(f - entry["frame"]), f))
+        out.append({
+            **entry,
+            "doubt": round(entry["doubt"] * repeat, 4),
+            "message": f"{entry['message']} (near the worse entry at frame {at})",
+            "detail": {**entry["detail"], "repeats": at},
+        })  # fmt: skip
+    return sorted(out, key=lambda e: -e["doubt"])
 
 
 def doubt_of(raw: float) -> float:
