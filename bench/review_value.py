@@ -284,7 +284,7 @@ class Judge:
             new_id[0] = max([new_id[0], *obj])
         g = Counter(x for x in obj.get(tid, {}).values() if x).most_common(1)
         true = self.categories.get(g[0][0]) if g else None
-        if tid in obj and true is not None and self.seq.tracks[tid].category != true:
+        if tid in obj and tid in self.seq.tracks and true is not None and self.seq.tracks[tid].category != true:
             out.append({"op": "set_class", "sequence": name, "track": tid, "category": true})
         if not out:
             out.append({"op": "accept", "sequence": name, "track": tid, "frame": f, "kind": entry["kind"]})
