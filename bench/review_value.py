@@ -304,7 +304,8 @@ class Judge:
                 continue
             later = [s for s, _, _ in self.switches(tid, obj) if s > t]
             end = later[0] if later else None
-            near = {o for o, fr in obj.items() if o != tid and any(fr.get(x) in (before, after) for x in range(t - WINDOW, t + WINDOW + 1))}
+            around = range(t - WINDOW, t + WINDOW + 1)
+            near = {o for o, fr in obj.items() if o != tid and any(fr.get(x) in (before, after) for x in around)}
             for o in near:
                 out.append([{"op": "swap", "track": tid, "with": o, "from": t}])
             if t == min(frames):
