@@ -187,14 +187,14 @@ class _Annotation:
                 writes.submit(write_image, image_dir / f"{stems[t]}.jpg", rgb, cfg.jpeg_quality)
                 self.detections.update(str(int(c)) for c in dets.category_ids)
                 if flows is None:
-                    timed("track", self.tracker.update, dets)
+                    timed("track", self.tracker.update, dets, None, None, None, rgb)
                 else:
                     if flows.computed:
                         for path, flow in zip(self._flow_paths(t - 1), (flows.forward, flows.backward)):
                             writes.submit(write_flow, path, flow)
                     valid = timed("occlusion", non_occluded, flows.backward, flows.forward, cfg.occlusion)
                     self.occluded.append(1.0 - float(valid.mean()))
-                    timed("track", self.tracker.update, dets, flows.forward, flows.backward, valid)
+                    timed("track", self.tracker.update, dets, flows.forward, flows.backward, valid, rgb)
                 shown.set_postfix_str(_stage_times(timed.seconds, t + 1))
                 shown.update()
         except BaseException:

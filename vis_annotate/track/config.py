@@ -86,6 +86,33 @@ class TrackerConfig:
             above this IoU, the two never seen in one frame, is joined into that track: one object's
             track broke (its reappearance started a new track that won it) and the old prediction
             finds it again. 1: off.
+        max_lost_hidden: a lost track whose prediction went behind a nearer detection since its
+            last view (a car passing behind a parked car, for longer than ``max_lost`` frames when
+            it moves slowly relative to the camera) stays alive up to this many frames; a track
+            that left the frame or was simply missed keeps ``max_lost`` (a longer life there only
+            offers wrong links). At most ``max_lost``: off.
+        hidden_fraction: a lost track is hidden when at least this share of its flow-carried mask
+            falls on detections whose bottom edge is lower in the image than its own (nearer, on
+            a ground plane seen from above it).
+        reid_similarity: a young track (``reid_young``) whose colours agree with those of a lost
+            track better than this (Bhattacharyya coefficient of their colour histograms,
+            :mod:`~vis_annotate.track.appearance`) and that appeared after the lost track's last
+            view, near where the lost track was expected (``reid_gate``), is joined into it: the
+            object came back from behind an occluder at a size or place no IoU cue reaches. Needs
+            the frames (``image`` of :meth:`MaskTracker.update`). A track kept alive past
+            ``max_lost`` because it is hidden links by its motion cues too, but only to a detection
+            of its colours: its predictions have drifted for so long that they would fit whatever
+            comes out from behind the occluder. 1: off.
+        reid_gate: ... within this many object sizes (the longer box side of the lost track's
+            shape) of where the lost track's velocity or the flow carried it. Only a track hidden
+            by a nearer detection since its last view (``hidden_fraction``) is looked for: one
+            lost by misses is the motion cues' to find, one that left the frame is gone.
+        reid_young: ... while the young track has at most this many views (its first views at an
+            occluder's edge are slivers whose colours say little).
+        colour_weight: the assignment maximises each pair's affinity times the colour similarity
+            of track and detection to this power (which pairs may link is still decided by the
+            affinity): between two neighbouring cars whose motion cues fit either about as well
+            (the ids of far cars in dense traffic swap), the colours decide. Needs the frames. 0: off.
     """
 
     tau: float = _setting(0.5, "IoU above which a track and a detection link", low=0.0, below=1.0, cli=True)
@@ -112,6 +139,16 @@ class TrackerConfig:
     merge_iou: float = _setting(
         0.5, "IoU above which a lost track joins the track that took its detection", low=0.0, high=1.0
     )
+    max_lost_hidden: int = _setting(10, "frames a lost track hidden by a nearer detection may stay lost", low=0)
+    hidden_fraction: float = _setting(
+        0.5, "share of a lost track's prediction on nearer detections that makes it hidden", low=0.0, high=1.0
+    )
+    reid_similarity: float = _setting(
+        1.0, "colour similarity above which a young track joins a lost one (1: off)", low=0.0, high=1.0
+    )
+    reid_gate: float = _setting(2.0, "object sizes from its expected place a re-identified track may be", low=0.0)
+    reid_young: int = _setting(3, "views up to which a new track may be re-identified", low=1)
+    colour_weight: float = _setting(0.0, "power of the colour similarity in the assignment's score (0: off)", low=0.0)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

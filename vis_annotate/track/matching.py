@@ -17,7 +17,9 @@ from vis_annotate.masks import BoxedMask, box_array, boxes_overlap, intersection
 __all__ = ["DetectionIndex", "match", "canonical_order", "suppress_duplicates"]
 
 
-def match(affinity: np.ndarray, tau: float, tie_break: np.ndarray | None = None) -> tuple[list[int], list[int]]:
+def match(
+    affinity: np.ndarray, tau: float, tie_break: np.ndarray | None = None, score: np.ndarray | None = None
+) -> tuple[list[int], list[int]]:
     """One-to-one (row, column) pairs with affinity above ``tau``, by an optimal assignment.
 
     Inadmissible pairs cost one more than any admissible pair gains, so the assignment makes as
@@ -28,6 +30,8 @@ def match(affinity: np.ndarray, tau: float, tie_break: np.ndarray | None = None)
         affinity: ``[N, M]``.
         tau: pairs need ``affinity > tau``.
         tie_break: ``[N]``, a tiny bonus per row for exact ties (higher wins).
+        score: ``[N, M]``, what the assignment maximises over the admissible pairs (default the
+            affinity): which pairs are admissible is still the affinity's to say.
 
     Returns:
         Matched row indices and column indices, in the same order.
@@ -35,7 +39,8 @@ def match(affinity: np.ndarray, tau: float, tie_break: np.ndarray | None = None)
     admissible = affinity > tau
     if not admissible.any():
         return [], []
-    score = affinity if tie_break is None else affinity + 1e-6 * tie_break[:, None]
+    score = affinity if score is None else score
+    score = score if tie_break is None else score + 1e-6 * tie_break[:, None]
     rows, cols = linear_sum_assignment(np.where(admissible, score, -1.0), maximize=True)
     keep = admissible[rows, cols]
     return rows[keep].tolist(), cols[keep].tolist()

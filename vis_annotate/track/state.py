@@ -71,9 +71,18 @@ class Track:
             ``shape_frame``, and ``shape_c`` its centroid.
         velocity: ``[2]`` (x, y) pixels per frame, None until known.
         confirmed: velocity updates from two whole observations (not from the flow).
+        colours: ``[BINS**3]`` colour histogram of its views
+            (:func:`~vis_annotate.track.appearance.colour_histogram`, a running mean), None while
+            no frame was given.
+        hidden_frame: the last frame it was lost in with its prediction behind a nearer detection
+            (-1: never).
     """
 
-    def __init__(self, uid: int, group: int, t: int, first: Observation):
+    #: Weight of a new view in :attr:`colours`: a few views decide it, and one view (a sliver at an
+    #: occluder's edge, a car/truck blend) does not.
+    COLOUR_WEIGHT = 0.3
+
+    def __init__(self, uid: int, group: int, t: int, first: Observation, colours: np.ndarray | None = None):
         c = first.mask.centroid()
         self.uid, self.group = uid, group
         self.observations: dict[int, Observation] = {t: first}
@@ -83,6 +92,25 @@ class Track:
         self.shape, self.shape_frame, self.shape_c = first.mask, t, c
         self.velocity: np.ndarray | None = None
         self.confirmed = 0
+        self.colours = colours
+        self.hidden_frame = -1
+
+    @property
+    def first_frame(self) -> int:
+        """The first frame it was observed in."""
+        return min(self.observations)
+
+    def size(self) -> int:
+        """The longer side of its last whole shape's box, pixels."""
+        y0, y1, x0, x1 = self.shape.box
+        return max(y1 - y0, x1 - x0)
+
+    def add_colours(self, colours: np.ndarray | None) -> None:
+        """Take a view's colour histogram into :attr:`colours`."""
+        if colours is None:
+            return
+        a = self.COLOUR_WEIGHT
+        self.colours = colours if self.colours is None else a * colours + (1 - a) * self.colours
 
     def advance(self, carried: BoxedMask, flow: np.ndarray, t: int) -> None:
         """Move into frame ``t``: ``carried`` is the mask warped by the flow; a track seen once (in
@@ -120,9 +148,12 @@ class Track:
             sigma = config.shape_spread_unconfirmed * size + config.shape_spread_unconfirmed_px
         return expected, sigma * np.sqrt(dt)
 
-    def observe(self, obs: Observation, t: int, touching: bool, config: TrackerConfig) -> None:
+    def observe(
+        self, obs: Observation, t: int, touching: bool, config: TrackerConfig, colours: np.ndarray | None = None
+    ) -> None:
         """Take ``obs`` as the track's detection in frame ``t``; ``touching``: it touches another
-        detection or the image border (so it may be partial)."""
+        detection or the image border (so it may be partial); ``colours``: its colour histogram."""
+        self.add_colours(colours)
         c = obs.mask.centroid()
         # A partial view (occluded by a neighbour, or much smaller than the track's shape) would
         # bias the velocity through its centroid and the next prediction through its shape: it

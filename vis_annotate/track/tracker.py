@@ -46,6 +46,7 @@ from vis_annotate.classes import DEFAULT_CLASS_MAP
 from vis_annotate.flow.methods import warp_masks
 from vis_annotate.instances import Detections, TrackedSequence
 from vis_annotate.masks import BoxedMask, remove_overlaps
+from vis_annotate.track.appearance import colour_histogram, similarity
 from vis_annotate.track.config import TrackerConfig
 from vis_annotate.track.finish import finish_tracks
 from vis_annotate.track.matching import DetectionIndex, canonical_order, match, suppress_duplicates
@@ -53,6 +54,10 @@ from vis_annotate.track.review import Link, review_list
 from vis_annotate.track.state import Observation, Track, boundary_variants
 
 __all__ = ["MaskTracker", "track_sequence"]
+
+#: Pixels a young track's view needs before its colours re-identify it: a sliver's few pixels at an
+#: occluder's edge are as much boundary blend as object.
+_REID_MIN_AREA = 30
 
 #: The version of this stage's code, part of every sequence's digest: bump it by hand when a change
 #: makes the stage's output differ, so that sequences made before are annotated again on resume.
@@ -100,6 +105,7 @@ class MaskTracker:
         flow: np.ndarray | None = None,
         flow_back: np.ndarray | None = None,
         valid: np.ndarray | None = None,
+        image: np.ndarray | None = None,
     ) -> None:
         """Link the detections of the next frame.
 
@@ -109,6 +115,8 @@ class MaskTracker:
             flow_back: ``[H, W, 2]`` flow from this frame to the previous one.
             valid: ``[H, W]`` bool, this frame's non-occluded pixels (IoU of the flow cue is
                 counted there only); None counts every pixel.
+            image: ``[H, W, 3]`` uint8, the frame (its colours re-identify lost tracks,
+                ``reid_similarity``); None: no re-identification.
         """
         self._frame += 1
         t = self._frame
@@ -128,22 +136,108 @@ class MaskTracker:
             for track, carried in zip(self._tracks, warp_masks([tr.carried for tr in self._tracks], flow_back)):
                 track.advance(carried, flow, t)
         index = DetectionIndex(dets.masks, (h, w))
+        cfg = self.config
+        reid = image is not None and cfg.reid_similarity < 1.0
+        seen = image is not None and (reid or cfg.colour_weight > 0)
+        colours = [colour_histogram(image, m) if seen else None for m in dets.masks]
         affinity, flow_iou = self._affinity(index, groups, valid)
-        matched_tracks, matched_dets = self._assign(affinity)
+        if reid:
+            self._veto_colours(affinity, colours)
+        matched_tracks, matched_dets = self._assign(affinity, self._colour_preference(affinity, colours))
         self._record_links(affinity, flow_iou, matched_tracks, matched_dets)
 
         for ti, di in zip(matched_tracks, matched_dets):
-            self._tracks[ti].observe(dets.observation(di), t, index.touches_others(di), self.config)
-        if self.config.merge_iou < 1.0:
+            self._tracks[ti].observe(dets.observation(di), t, index.touches_others(di), cfg, colours[di])
+        if cfg.merge_iou < 1.0:
             self._merge_fragments(affinity, matched_tracks, matched_dets)
         for di in sorted(set(range(len(index))) - set(matched_dets)):
-            self._tracks.append(Track(self._next_uid, int(groups[di]), t, dets.observation(di)))
+            self._tracks.append(Track(self._next_uid, int(groups[di]), t, dets.observation(di), colours[di]))
             self._next_uid += 1
+        if reid:
+            self._reidentify(t)
+        if cfg.max_lost_hidden > cfg.max_lost or reid:
+            for track in self._tracks:
+                if track.last_frame < t and self._hidden(track, index):
+                    track.hidden_frame = t
 
         alive = []
         for track in self._tracks:
-            (self._finished if t - track.last_frame > self.config.max_lost else alive).append(track)
+            lost = t - track.last_frame
+            hidden = lost <= cfg.max_lost_hidden and track.hidden_frame > track.last_frame
+            (alive if lost <= cfg.max_lost or hidden else self._finished).append(track)
         self._tracks = alive
+
+    def _hidden(self, track: Track, index: DetectionIndex) -> bool:
+        """Whether nearer detections (their boxes' bottom edges lower in the frame than the
+        prediction's: on a ground plane seen from above, lower is nearer) cover at least
+        ``hidden_fraction`` of the lost ``track``'s flow-carried mask or of its shape moved at its
+        velocity. (The carried mask alone is the last, partial view beside the occluder.) A track
+        last seen at the frame's border left it: never hidden."""
+        if not len(index) or _at_border(track.mask):
+            return False
+        predictions = [track.carried]
+        if track.velocity is not None:
+            predictions.append(track.shape.shifted(*(track.velocity * (self._frame - track.shape_frame))))
+        for pred in predictions:
+            if pred.box is None:
+                continue
+            y0, y1, x0, x1 = pred.box
+            owners = index.owner[y0:y1, x0:x1][pred.crop]
+            nearer = np.flatnonzero(index.boxes[:, 1] > y1)
+            if np.isin(owners, nearer).sum() >= self.config.hidden_fraction * pred.area:
+                return True
+        return False
+
+    def _veto_colours(self, affinity: np.ndarray, colours: list[np.ndarray | None]) -> None:
+        """Zero the affinity of a track kept alive past ``max_lost`` only because it is hidden
+        (``max_lost_hidden``) to each detection whose colours do not agree with its own
+        (``reid_similarity``): its motion cues have drifted for so long that they fit whatever
+        comes out from behind the occluder."""
+        cfg = self.config
+        for i, track in enumerate(self._tracks):
+            if self._frame - track.last_frame <= cfg.max_lost or track.colours is None:
+                continue
+            for j in np.flatnonzero(affinity[i]):
+                if colours[j] is None or similarity(track.colours, colours[j]) <= cfg.reid_similarity:
+                    affinity[i, j] = 0.0
+
+    def _reidentify(self, t: int) -> None:
+        """Join each young track into the lost track whose colours it shares (``reid_similarity``)
+        and that was last seen before it, near where the lost track was expected in frame ``t``
+        (``reid_gate``); among several candidates an optimal assignment of the similarities decides."""
+        cfg = self.config
+        young = [y for y in self._tracks if y.last_frame == t and len(y.observations) <= cfg.reid_young]
+        # Only a track hidden by a nearer detection since its last view: one lost by misses is the
+        # motion cues' to find, and one that left the frame is gone.
+        lost = [k for k in self._tracks if k.last_frame < t and k.hidden_frame > k.last_frame]
+        young = [y for y in young if y.colours is not None and y.mask.area >= _REID_MIN_AREA]
+        lost = [k for k in lost if k.colours is not None]
+        if not young or not lost:
+            return
+        score = np.zeros((len(lost), len(young)))
+        for i, old in enumerate(lost):
+            expected = [old.expected_position(t, cfg)[0], old.carried.centroid()]
+            expected = [e for e in expected if not np.isnan(e).any()]
+            for j, new in enumerate(young):
+                if new.group != old.group or new.first_frame <= old.last_frame:
+                    continue
+                if min(np.linalg.norm(new.mask_c - e) for e in expected) <= cfg.reid_gate * old.size():
+                    score[i, j] = similarity(old.colours, new.colours)
+        joined = set()
+        for i, j in zip(*match(score, cfg.reid_similarity)):
+            self._join(young[j], lost[i])
+            joined.add(id(lost[i]))
+        if joined:
+            self._tracks = [track for track in self._tracks if id(track) not in joined]
+
+    def _join(self, keeper: Track, other: Track) -> None:
+        """``other``'s views become ``keeper``'s (one object, two fragments; ``keeper`` is the
+        current one); the caller removes ``other``."""
+        keeper.observations.update(other.observations)
+        if other.colours is not None and keeper.colours is not None:
+            # The older fragment has seen the object longer: its colours weigh as much as the new one's.
+            keeper.colours = 0.5 * (keeper.colours + other.colours)
+        self._links = [replace(k, uid=keeper.uid) if k.uid == other.uid else k for k in self._links]
 
     def _record_links(self, affinity: np.ndarray, flow_iou: np.ndarray, rows: list[int], cols: list[int]) -> None:
         """Keep what the review list needs of this frame's links (:class:`~vis_annotate.track.review.Link`):
@@ -171,8 +265,7 @@ class MaskTracker:
                     break
                 keeper = self._tracks[holder[j]] if j in holder else None
                 if keeper is not None and not keeper.observations.keys() & lost.observations.keys():
-                    keeper.observations.update(lost.observations)
-                    self._links = [replace(k, uid=keeper.uid) if k.uid == lost.uid else k for k in self._links]
+                    self._join(keeper, lost)
                     joined.add(i)
                     break
         if joined:
@@ -238,16 +331,33 @@ class MaskTracker:
                 out[i, j] = iou * np.exp(-0.5 * (d[j] / sigma) ** 2)
         return out
 
-    def _assign(self, affinity: np.ndarray) -> tuple[list[int], list[int]]:
+    def _colour_preference(self, affinity: np.ndarray, colours: list[np.ndarray | None]) -> np.ndarray | None:
+        """``[tracks, detections]`` what the assignment maximises: the affinity times the colour
+        similarity of track and detection to the power ``colour_weight`` (None: the affinity).
+        Between two neighbouring cars whose motion cues fit either about as well, the colours
+        decide; which pairs may link at all is still the affinity's to say."""
+        w = self.config.colour_weight
+        if w <= 0 or not any(c is not None for c in colours):
+            return None
+        out = affinity.copy()
+        for i, j in zip(*np.nonzero(affinity)):
+            a, b = self._tracks[i].colours, colours[j]
+            if a is not None and b is not None:
+                out[i, j] *= similarity(a, b) ** w
+        return out
+
+    def _assign(self, affinity: np.ndarray, preference: np.ndarray | None = None) -> tuple[list[int], list[int]]:
         # Recently seen tracks win ties against long-lost ones.
         recency = np.array([self._frame - track.last_frame for track in self._tracks], dtype=np.float64)
-        rows, cols = match(affinity, self.config.tau, tie_break=-recency)
+        rows, cols = match(affinity, self.config.tau, tie_break=-recency, score=preference)
         if self.config.tau_leftover < self.config.tau:
             # The tracks and detections the first round left link at a lower affinity: a poorly
             # predicted track takes a detection nothing predicted well, but never one a better fit took.
             free_rows = np.setdiff1d(np.arange(affinity.shape[0]), rows)
             free_cols = np.setdiff1d(np.arange(affinity.shape[1]), cols)
-            r, c = match(affinity[np.ix_(free_rows, free_cols)], self.config.tau_leftover, -recency[free_rows])
+            sub = np.ix_(free_rows, free_cols)
+            left = None if preference is None else preference[sub]
+            r, c = match(affinity[sub], self.config.tau_leftover, -recency[free_rows], left)
             rows, cols = rows + free_rows[r].tolist(), cols + free_cols[c].tolist()
         return rows, cols
 
@@ -273,11 +383,18 @@ class MaskTracker:
         return self._review
 
 
+def _at_border(mask: BoxedMask) -> bool:
+    """Whether ``mask`` touches the frame's border."""
+    y0, y1, x0, x1 = mask.box
+    return y0 == 0 or x0 == 0 or y1 == mask.size[0] or x1 == mask.size[1]
+
+
 def track_sequence(
     detections: Iterable[Detections],
     flows: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray | None]],
     config: TrackerConfig | None = None,
     class_map: Mapping[int, int] = DEFAULT_CLASS_MAP,
+    images: Iterable[np.ndarray] | None = None,
 ) -> TrackedSequence:
     """Track a whole sequence held in memory.
 
@@ -286,19 +403,22 @@ def track_sequence(
         flows: per consecutive pair, ``T - 1`` items ``(flow t->t+1, flow t+1->t, valid of t+1)``.
         config: tracker settings (None: the defaults).
         class_map: COCO category id -> class id.
+        images: ``T`` frames ``[H, W, 3]`` uint8 (for re-identification), or None.
 
     Returns:
         ``T`` tracked frames.
     """
     tracker = MaskTracker(config, class_map)
     flows = iter(flows)
+    images = iter(images) if images is not None else None
     for t, dets in enumerate(detections):
+        image = next(images, None) if images is not None else None
         if t == 0:
-            tracker.update(dets)
+            tracker.update(dets, image=image)
         else:
             try:
                 f, b, valid = next(flows)
             except StopIteration:
                 raise ValueError(f"flows end before frame {t}: expected one per consecutive frame pair") from None
-            tracker.update(dets, f, b, valid)
+            tracker.update(dets, f, b, valid, image)
     return tracker.finish()
