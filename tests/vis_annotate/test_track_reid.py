@@ -1,9 +1,12 @@
-"""Lost tracks found again: a car hidden behind a parked car for longer than ``max_lost`` frames.
+"""The tracker's use of colours: a car hidden behind a parked car for longer than ``max_lost``
+frames found again (``max_lost_hidden``, ``reid_similarity``), and two cars told apart
+(``colour_weight``).
 
 A static camera looks at a parked car (grey, its bottom edge lower in the frame: nearer) and a
 car farther away that drives behind it, slows down there, and comes out on the other side after
-25 frames without a detection: too far from where its velocity puts it for any IoU cue. The
-flows are exact on the moving car and zero elsewhere; a detection is the visible part of a car
+25 frames without a detection, 24 px behind where its velocity puts it: out of reach of the flow
+and velocity cues, in reach of the shape cue (whose reach grows with the frames lost) while the
+track is alive. The flows are exact on the moving car and zero elsewhere; a detection is the visible part of a car
 when it has at least 25 pixels.
 """
 
@@ -17,7 +20,7 @@ import pytest
 from vis_annotate.flow.occlusion import non_occluded
 from vis_annotate.instances import Detections
 from vis_annotate.masks import BoxedMask
-from vis_annotate.track import TrackerConfig, track_sequence
+from vis_annotate.track import TrackerConfig, match, track_sequence
 from vis_annotate.track.appearance import colour_histogram, similarity
 
 CAR = 3
@@ -166,3 +169,35 @@ def test_colour_histogram_is_the_masks_colours():
     assert similarity(hist, colour_histogram(image, BoxedMask.of(red_only))) == pytest.approx(np.sqrt(0.5))
     assert similarity(hist, hist) == pytest.approx(1.0)
     assert colour_histogram(image, BoxedMask.of(np.zeros((4, 6), bool))) is None
+
+
+@pytest.mark.parametrize("colour_weight, swapped", [(0.0, True), (1.0, False)], ids=["off", "on"])
+def test_colours_decide_between_two_cars_whose_motion_fits_either(colour_weight, swapped):
+    # A red car above a blue one; a frame later they have traded places (the flow missed both):
+    # each track's old place fits the other car exactly, its shape moved 12 px fits its own car.
+    def frame(red_rows: slice, blue_rows: slice) -> tuple[Detections, np.ndarray]:
+        masks = np.zeros((2, H, W), bool)
+        masks[0, red_rows, 100:120] = masks[1, blue_rows, 100:120] = True
+        image = np.full((H, W, 3), 30, np.uint8)
+        image[masks[0]], image[masks[1]] = RED, BLUE
+        return Detections(masks, np.full(2, CAR, np.int64), np.full(2, 0.9, np.float32)), image
+
+    (d0, i0), (d1, i1) = frame(slice(50, 62), slice(62, 74)), frame(slice(62, 74), slice(50, 62))
+    zero = np.zeros((H, W, 2), np.float32)
+    config = TrackerConfig(colour_weight=colour_weight)
+    tracked = track_sequence([d0, d1], [(zero, zero, None)], config, images=[i0, i1])
+
+    def id_at(t: int, mask: np.ndarray) -> int:
+        return next(int(k) for m, k in zip(tracked[t].masks, tracked[t].track_ids) if (m & mask).sum())
+
+    red_ids = id_at(0, d0.masks[0]), id_at(1, d1.masks[0])
+    assert (red_ids[0] != red_ids[1]) is swapped, red_ids
+
+
+def test_match_maximises_the_score_over_the_pairs_the_affinity_admits():
+    affinity = np.array([[0.9, 0.8], [0.85, 0.6]])
+    assert match(affinity, 0.5) == ([0, 1], [1, 0])  # the total affinity: 1.65 against 1.5
+    prefer_diagonal = np.array([[0.9, 0.1], [0.1, 0.6]])
+    assert match(affinity, 0.5, score=prefer_diagonal) == ([0, 1], [0, 1])
+    # A pair the affinity does not admit is never made, whatever its score.
+    assert match(np.array([[0.4, 0.9]]), 0.5, score=np.array([[5.0, 0.1]])) == ([0], [1])
