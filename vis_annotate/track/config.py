@@ -112,7 +112,9 @@ class TrackerConfig:
         colour_weight: the assignment maximises each pair's affinity times the colour similarity
             of track and detection to this power (which pairs may link is still decided by the
             affinity): between two neighbouring cars whose motion cues fit either about as well
-            (the ids of far cars in dense traffic swap), the colours decide. Needs the frames. 0: off.
+            (the ids of far cars in dense traffic swap), the colours decide. 2: +0.015 AssA on the
+            driving sets' tuning seeds, where 8 gave +0.006 (docs/BENCHMARKS.md). Needs the frames
+            (``image`` of :meth:`MaskTracker.update`); without them, or at 0, off.
     """
 
     tau: float = _setting(0.5, "IoU above which a track and a detection link", low=0.0, below=1.0, cli=True)
@@ -148,7 +150,7 @@ class TrackerConfig:
     )
     reid_gate: float = _setting(2.0, "object sizes from its expected place a re-identified track may be", low=0.0)
     reid_young: int = _setting(3, "views up to which a new track may be re-identified", low=1)
-    colour_weight: float = _setting(0.0, "power of the colour similarity in the assignment's score (0: off)", low=0.0)
+    colour_weight: float = _setting(2.0, "power of the colour similarity in the assignment's score (0: off)", low=0.0)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

@@ -61,7 +61,7 @@ _REID_MIN_AREA = 30
 
 #: The version of this stage's code, part of every sequence's digest: bump it by hand when a change
 #: makes the stage's output differ, so that sequences made before are annotated again on resume.
-CODE_VERSION = 2  # 2: boundary variants only for small boxes (boundary_max_side)
+CODE_VERSION = 3  # 3: the colours in the assignment's score (colour_weight 2)
 
 
 @dataclass(frozen=True)
