@@ -18,6 +18,7 @@ __all__ = ["BINS", "colour_histogram", "similarity"]
 #: Levels per RGB channel: 4 (64 joint bins) separates the paints of cars (white, grey, black, red,
 #: blue, ...) while a car of 50 pixels still fills its bins; finer bins split one paint's shading.
 BINS = 4
+_SHIFT = 8 - (BINS - 1).bit_length()  # a uint8 value's level: its top bits
 
 
 def colour_histogram(image: np.ndarray, mask: BoxedMask) -> np.ndarray | None:
@@ -33,8 +34,8 @@ def colour_histogram(image: np.ndarray, mask: BoxedMask) -> np.ndarray | None:
     if mask.box is None:
         return None
     y0, y1, x0, x1 = mask.box
-    pixels = image[y0:y1, x0:x1][mask.crop].astype(np.int64) * BINS // 256  # [P, 3] levels
-    codes = (pixels[:, 0] * BINS + pixels[:, 1]) * BINS + pixels[:, 2]
+    levels = image[y0:y1, x0:x1][mask.crop] >> _SHIFT  # [P, 3] uint8 levels, 0..BINS-1
+    codes = (levels[:, 0].astype(np.intp) * BINS + levels[:, 1]) * BINS + levels[:, 2]
     hist = np.bincount(codes, minlength=BINS**3).astype(np.float64)
     return hist / hist.sum()
 
