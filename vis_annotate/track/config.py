@@ -112,9 +112,10 @@ class TrackerConfig:
         colour_weight: the assignment maximises each pair's affinity times the colour similarity
             of track and detection to this power (which pairs may link is still decided by the
             affinity): between two neighbouring cars whose motion cues fit either about as well
-            (the ids of far cars in dense traffic swap), the colours decide. 2: +0.015 AssA on the
-            driving sets' tuning seeds, where 8 gave +0.006 (docs/BENCHMARKS.md). Needs the frames
-            (``image`` of :meth:`MaskTracker.update`); without them, or at 0, off.
+            (the ids of far cars in dense traffic swap), the colours decide. 2: +0.015 / +0.009
+            AssA on the driving / driving-dense tuning seeds, more than 1, 4 or 8
+            (docs/BENCHMARKS.md). Needs the frames (``image`` of :meth:`MaskTracker.update`);
+            without them, or at 0, off.
     """
 
     tau: float = _setting(0.5, "IoU above which a track and a detection link", low=0.0, below=1.0, cli=True)
