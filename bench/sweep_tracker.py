@@ -64,6 +64,7 @@ VARIANTS: dict[str, dict] = {
     "leftover 0.4": {"tau_leftover": 0.4},
     "leftover 0.1": {"tau_leftover": 0.1},
     "merge off": {"merge_iou": 1.0},
+    "colours off": {"colour_weight": 0.0},
 }
 
 

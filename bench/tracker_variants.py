@@ -9,7 +9,8 @@ TrackerConfig fields; the last column is the tracker's CPU seconds (``time.proce
 ``MaskTracker`` over every sequence of the variant).
 
     python bench/sweep_tracker.py --work W --presets driving driving-dense --frames 60 --seeds 1 2 --variants defaults
-    python bench/tracker_variants.py --work W --seeds 1 2 --variants '{"defaults": {}, "re-id": {"reid_similarity": 0.9}}'
+    python bench/tracker_variants.py --work W --seeds 1 2 \
+        --variants '{"defaults": {}, "no colours": {"colour_weight": 0}}'
 """
 
 from __future__ import annotations
