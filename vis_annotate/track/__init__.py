@@ -2,6 +2,7 @@
 
 - :mod:`.config`: every setting (:class:`TrackerConfig`), light to import.
 - :mod:`.state`: one followed object (:class:`Track`, its observations and motion cues).
+- :mod:`.appearance`: what an object looks like (the colour histogram of its mask).
 - :mod:`.matching`: the box pre-filter and scores of a frame's detections, the one-to-one
   assignment, canonical order, duplicate suppression.
 - :mod:`.finish`: the offline finish (gap filling, ``min_hits``, disjoint masks, ids by size).
@@ -16,6 +17,7 @@ __getattr__, __all__ = lazy_face(
     {
         "config": ["TrackerConfig", "tracker_fields"],
         "state": ["Observation", "Cue", "Track", "boundary_variants"],
+        "appearance": ["colour_histogram", "similarity"],
         "matching": ["DetectionIndex", "match", "canonical_order", "suppress_duplicates"],
         "tracker": ["MaskTracker", "track_sequence"],
         "finish": ["finish_tracks", "interpolate_gaps"],
