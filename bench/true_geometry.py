@@ -10,7 +10,7 @@ its ratio to their median depth, beside the truth's. If the truth's loss is far 
 nets' the objective is right and the optimisation did not find it.
 
     python bench/true_geometry.py --scenes bench/_ablation/test/synth
-    python bench/true_geometry.py --scenes bench/_ablation/test/synth --checkpoints bench/_ablation/runs/a_s1/checkpoints/step_00000200.pt
+    python bench/true_geometry.py --scenes bench/_ablation/test/synth --checkpoints RUN/checkpoints/step_00000400.pt
 """
 
 from __future__ import annotations
@@ -135,7 +135,9 @@ def trained_losses(held_out: list[dict], checkpoint: Path) -> dict[str, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--scenes", type=Path, required=True, help="a vis-annotate synth folder of driving scenes (bench/ablation.py's OUT/test/synth)")
+    parser.add_argument(
+        "--scenes", type=Path, required=True, help="a vis-annotate synth folder of driving scenes"
+    )
     parser.add_argument("--every", type=int, default=7, help="a snippet every N frames")
     parser.add_argument("--scales", default="1,0.5,0.2,0.1,0", help="factors of the true translation")
     parser.add_argument("--factors", default="1,2,4", help="image pyramid levels (1/N of the resolution)")

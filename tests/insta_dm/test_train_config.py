@@ -16,7 +16,8 @@ def test_predict_does_not_import_the_training_loop():
 def test_help_loads_without_torch():
     code = (
         "import sys; from click.testing import CliRunner; from insta_dm.cli import main; "
-        "r = [CliRunner().invoke(main, a) for a in (['--help'], ['train', '--help'], ['evaluate', 'depth', '--help'])]; "
+        "helps = (['--help'], ['train', '--help'], ['evaluate', 'depth', '--help']); "
+        "r = [CliRunner().invoke(main, a) for a in helps]; "
         "print([x.exit_code for x in r], 'torch' in sys.modules)"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
