@@ -29,25 +29,22 @@ How it stays safe:
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import shutil
 import time
-from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from vis_annotate.classes import DEFAULT_CLASS_MAP, MOTS_CLASS_NAMES
+from vis_annotate.classes import DEFAULT_CLASS_MAP
 from vis_annotate.fix.edits import EditError, EditFile, read_edits, tracks_digest
 from vis_annotate.fix.record import EDITS_LOG, applied_edits, edits_log
-from vis_annotate.fix.sequence import SequenceTracks, read_sequence
-from vis_annotate.instances import TrackedSequence
+from vis_annotate.fix.sequence import SequenceTracks, read_json, read_sequence
 from vis_annotate.run.lock import LockedError, acquire, wait_for
+from vis_annotate.run.sequence import track_stats
 from vis_annotate.writers.atomic import write_json
 from vis_annotate.writers.instadm import segmentation_stack, write_segmentation
 from vis_annotate.writers.instance_map import instance_map, read_instance_map, write_instance_map
@@ -87,15 +84,6 @@ class FixSummary:
     viewer: bool = False
 
 
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except OSError as e:
-        raise ValueError(f"{path}: cannot read it ({e.strerror or e})") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
-
-
 # ---------- commit and recovery ----------
 
 
@@ -105,7 +93,7 @@ def _move(src: Path, dst: Path) -> None:
 
 def _roll_forward(out: Path, journal: Path) -> None:
     """Make the moves a committed journal lists (those not made yet), then remove it and the staging folder."""
-    moves = _read_json(journal)["moves"]
+    moves = read_json(journal)["moves"]
     for staged, final in moves:
         src = out / staged
         if src.exists():
@@ -136,17 +124,6 @@ def recover(out: str | Path) -> list[str]:
 
 
 # ---------- one sequence ----------
-
-
-def _track_stats(tracked: TrackedSequence, class_map: Mapping[int, int]) -> dict[str, Any]:
-    """As the run's ``done.json`` has them: tracks in all and per class, mean length in frames."""
-    classes = Counter(MOTS_CLASS_NAMES.get(class_map[t.category_id], str(t.category_id)) for t in tracked.tracks)
-    lengths = [len(t.observed) + len(t.interpolated) for t in tracked.tracks]
-    return {
-        "tracks": len(tracked.tracks),
-        "tracks_per_class": dict(sorted(classes.items())),
-        "mean_track_length": float(np.mean(lengths)) if lengths else 0.0,
-    }
 
 
 def _edited(out: Path, name: str, edit_file: EditFile, class_map: Mapping[int, int]) -> SequenceTracks:
@@ -199,7 +176,7 @@ def _commit_sequence(out: Path, seq: SequenceTracks, edit_file: EditFile, class_
     write_mots(stage("mots.txt", out / "mots" / f"{name}.txt"), tracked, class_map)
     write_tracks(stage("tracks.json", state / "tracks.json"), tracked, class_map)
     write_json(stage("ytvis.json", state / "ytvis.json"), ytvis_sequence(name, stems, seq.height, seq.width, tracked))
-    done = _read_json(state / "done.json")
+    done = read_json(state / "done.json")
     ids = {str(old): new for old, new in sorted(new_id.items())}
     record = {
         "file": edit_file.path,
@@ -209,7 +186,7 @@ def _commit_sequence(out: Path, seq: SequenceTracks, edit_file: EditFile, class_
         "ids": ids,
         "review_settled": len(seq.settled),
     }
-    done |= _track_stats(tracked, class_map) | {"review": review, "edits": [*done.get("edits", []), record]}
+    done |= track_stats(tracked, class_map) | {"review": review, "edits": [*done.get("edits", []), record]}
     write_json(stage("done.json", state / "done.json"), done)  # last in the list: moved last
 
     journal = {"moves": [[str(a.relative_to(out)), str(b.relative_to(out))] for a, b in moves]}
@@ -224,7 +201,7 @@ def _commit_sequence(out: Path, seq: SequenceTracks, edit_file: EditFile, class_
 def _base_manifest(out: Path) -> tuple[dict, Path]:
     for path in (out / "manifest.json", out / STATE / SET_ASIDE):
         if path.is_file():
-            return _read_json(path), path
+            return read_json(path), path
     raise FileNotFoundError(
         f"{out}: no manifest.json: `vis-annotate fix` edits a finished dataset (run, or merge, it first)"
     )
@@ -232,9 +209,9 @@ def _base_manifest(out: Path) -> tuple[dict, Path]:
 
 def _write_dataset_files(out: Path, manifest: dict) -> None:
     names = sorted(manifest.get("sequences") or {})
-    parts = [_read_json(out / STATE / n / "ytvis.json") for n in names]
+    parts = [read_json(out / STATE / n / "ytvis.json") for n in names]
     write_json(out / "youtube_vis.json", merge_ytvis(parts))
-    sequences = {n: _read_json(out / STATE / n / "done.json") for n in names}
+    sequences = {n: read_json(out / STATE / n / "done.json") for n in names}
     manifest = manifest | {"sequences": sequences, "edits": edits_log(out)}
     totals = dict(manifest.get("totals") or {})
     totals["tracks"] = sum(s.get("tracks", 0) for s in sequences.values())

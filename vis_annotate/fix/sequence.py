@@ -298,7 +298,8 @@ class _Bad(Exception):
     """What is wrong with an edit (without where: :meth:`SequenceTracks.apply` adds it)."""
 
 
-def _read_json(path: Path) -> Any:
+def read_json(path: Path) -> Any:
+    """A JSON file of a finished output; a ValueError naming the file if it cannot be read."""
     try:
         return json.loads(path.read_text())
     except OSError as e:
@@ -316,8 +317,8 @@ def read_sequence(out: str | Path, name: str, class_map: Mapping[int, int] = DEF
     """
     out = Path(out)
     state = out / ".state" / name
-    part = _read_json(state / "ytvis.json")
-    done = _read_json(state / "done.json")
+    part = read_json(state / "ytvis.json")
+    done = read_json(state / "done.json")
     try:
         video = part["video"]
         stems = [f[len(name) + 1 :].removesuffix(".jpg") for f in video["file_names"]]
@@ -328,7 +329,7 @@ def read_sequence(out: str | Path, name: str, class_map: Mapping[int, int] = DEF
     interpolated: dict[int, set[int]] = {}
     tracks_path = state / "tracks.json"
     if tracks_path.is_file():
-        for entry in _read_json(tracks_path).get("tracks", []):
+        for entry in read_json(tracks_path).get("tracks", []):
             interpolated[int(entry["id"])] = set(entry.get("interpolated", []))
     tracks: dict[int, _Track] = {}
     for t, stem in enumerate(stems):

@@ -21,9 +21,10 @@ import contextlib
 import json
 import logging
 from collections import Counter
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -94,8 +95,8 @@ class _FlowCache:
             write_json(self.marker, self.key)
 
 
-def _track_stats(tracked: TrackedSequence, class_map: dict[int, int]) -> dict:
-    """Number of tracks (in all and per class) and their mean length in frames."""
+def track_stats(tracked: TrackedSequence, class_map: Mapping[int, int]) -> dict[str, Any]:
+    """Number of tracks (in all and per class) and their mean length in frames, as ``done.json`` has them."""
     classes = Counter(MOTS_CLASS_NAMES.get(class_map[t.category_id], str(t.category_id)) for t in tracked.tracks)
     lengths = [len(t.observed) + len(t.interpolated) for t in tracked.tracks]
     return {
@@ -244,7 +245,7 @@ class _Annotation:
             "width": w,
             "intrinsics_guessed": self.guessed,
             "detections_per_coco_category": dict(sorted(self.detections.items())),
-            **_track_stats(tracked, cfg.class_map),
+            **track_stats(tracked, cfg.class_map),
             "occluded_fraction": float(np.mean(self.occluded)) if self.occluded else 0.0,
             "flow_cached": self.cache.complete,
             "stages": self.stages,
