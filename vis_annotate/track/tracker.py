@@ -115,8 +115,8 @@ class MaskTracker:
             flow_back: ``[H, W, 2]`` flow from this frame to the previous one.
             valid: ``[H, W]`` bool, this frame's non-occluded pixels (IoU of the flow cue is
                 counted there only); None counts every pixel.
-            image: ``[H, W, 3]`` uint8, the frame (its colours re-identify lost tracks,
-                ``reid_similarity``); None: no re-identification.
+            image: ``[H, W, 3]`` uint8, the frame: its colours weigh in the assignment
+                (``colour_weight``) and re-identify lost tracks (``reid_similarity``); None: no colour cues.
         """
         self._frame += 1
         t = self._frame
@@ -403,7 +403,7 @@ def track_sequence(
         flows: per consecutive pair, ``T - 1`` items ``(flow t->t+1, flow t+1->t, valid of t+1)``.
         config: tracker settings (None: the defaults).
         class_map: COCO category id -> class id.
-        images: ``T`` frames ``[H, W, 3]`` uint8 (for re-identification), or None.
+        images: ``T`` frames ``[H, W, 3]`` uint8 (for the colour cues), or None.
 
     Returns:
         ``T`` tracked frames.
