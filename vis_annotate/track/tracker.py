@@ -61,7 +61,9 @@ _REID_MIN_AREA = 30
 
 #: The version of this stage's code, part of every sequence's digest: bump it by hand when a change
 #: makes the stage's output differ, so that sequences made before are annotated again on resume.
-CODE_VERSION = 4  # 3: the colours in the assignment's score (colour_weight 2); 4: the review list's repeats of a place at half doubt
+# 3: the colours in the assignment's score (colour_weight 2); 4: the review list's repeats of a
+# place at half doubt.
+CODE_VERSION = 4
 
 
 @dataclass(frozen=True)
