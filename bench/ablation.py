@@ -13,9 +13,9 @@ instances as vis-annotate annotated them), by the standard protocol (per-image m
 depth capped at 80 m), as mean and standard deviation over the seeds. A constant depth map (every
 pixel the same depth, then median-scaled) is scored beside them: a model above it has learnt nothing.
 
-Side runs (``--side``, one seed) choose the defaults: (a) and (c) with the authors' masks off
-(``nomask``: ``--no-auto-mask --no-forward-mask``) and with the authors' balance of the terms
-(``authors``: ``--objective authors``). Runs go ``--jobs`` at a time, each with ``--threads``
+Side runs (``--side``, one seed) choose the defaults: (a) and (c) with both of the authors' masks
+on (``masks``: ``--auto-mask --forward-mask``) or both off (``nomask``), and with the authors'
+balance of the terms (``authors``: ``--objective authors``). Runs go ``--jobs`` at a time, each with ``--threads``
 torch threads; finished runs and their scores are kept under ``--out`` and reused. A larger
 ``--steps`` on the same ``--out`` continues each run from its last checkpoint (with the learning
 rate its schedule has reached: halved at the end of each run's budget) and scores it again.
@@ -43,6 +43,7 @@ VARIANTS = {
     "c": ("(c) instances, forward projection", []),
 }
 SIDE = {
+    "masks": ("authors' masks on", ["--auto-mask", "--forward-mask"]),
     "nomask": ("authors' masks off", ["--no-auto-mask", "--no-forward-mask"]),
     "authors": ("authors' balance", ["--objective", "authors"]),
 }
@@ -197,7 +198,7 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=2e-4)
     parser.add_argument("--seeds", default="0,1,2", help="training seeds (comma-separated)")
     parser.add_argument("--variants", default="a,b,c", help="of a, b, c")
-    parser.add_argument("--side", default="nomask,authors", help="side runs of SIDE ('' none)")
+    parser.add_argument("--side", default="masks,authors", help="side runs of SIDE ('' none)")
     parser.add_argument("--side-variants", default="a,c", help="the variants the side runs vary")
     parser.add_argument("--side-seed", type=int, help="seed of the side runs [the first of --seeds]")
     parser.add_argument("--base", default="", help="extra insta-dm train options for every run (one string)")

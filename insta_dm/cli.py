@@ -66,7 +66,9 @@ def _train_options(f):
 
     for option in reversed(train_options()):
         names = [option.flag, option.name]
-        if option.kind is bool and option.default:
+        # Settings that are on or off get both flags, whatever their default; --resume is an action.
+        toggle = option.kind is bool and option.name != "resume"
+        if toggle:
             names[0] = f"{option.flag}/--no-{option.flag[2:]}"
         if option.kind is bool:
             kind = bool
@@ -78,7 +80,7 @@ def _train_options(f):
             kind = option.kind
         if option.required:
             settings = {"required": True}
-        elif option.kind is bool and not option.default:
+        elif option.kind is bool and not toggle:
             settings = {"is_flag": True}
         else:
             settings = {"default": option.default, "show_default": option.default is not None}

@@ -69,7 +69,11 @@ class TrainConfig:
         epoch_size: batches per epoch.
         batch_size: snippets per batch (per process under torchrun).
         height, width: training resolution (divisible by 32).
-        lr: learning rate of the networks; ``p_h`` learns at ``lr * height_prior_lr_scale``.
+        lr: learning rate of DepthNet; the Pose-Nets learn at ``lr * pose_lr_scale`` (10 by
+            default: their translations start at about a hundredth of a unit, and at DepthNet's rate
+            they hardly grow, so from scratch the depth scale ran away from them instead and two
+            seeds out of three never left a near-still camera; docs/BENCHMARKS.md) and ``p_h`` at
+            ``lr * height_prior_lr_scale``.
         lr_decay_every: epochs between decays of the learning rate by ``lr_decay`` (the paper halves it).
         max_instances: instances per frame pair, largest first.
         workers: data-loading processes.
@@ -110,6 +114,7 @@ class TrainConfig:
     lr: float = _setting(1e-4, "learning rate of the networks", above=0.0)
     lr_decay_every: int = _setting(50, "epochs between decays of the learning rate", low=1)
     lr_decay: float = _setting(0.5, "factor of each decay", above=0.0, high=1.0)
+    pose_lr_scale: float = _setting(10.0, "the Ego- and Obj-PoseNets' learning rate, times --lr", above=0.0)
     height_prior_lr_scale: float = _setting(0.1, "the height prior's learning rate, times --lr", low=0.0)
     max_instances: int = _setting(3, "instances per frame pair", low=0)
     workers: int = _setting(2, "data-loading processes", low=0)
@@ -172,6 +177,8 @@ class TrainConfig:
         # Runs written before the depth range was an option trained with DepthNet's old 0.1 .. 100.
         values.setdefault("min_depth", 0.1)
         values.setdefault("max_depth", 100.0)
+        # ... and before the Pose-Nets had their own learning rate, with DepthNet's.
+        values.setdefault("pose_lr_scale", 1.0)
         objective = dict(values.pop("objective", {}))
         weights = LossWeights(**objective.pop("weights", {}))
         return cls(**values, objective=ObjectiveConfig(weights=weights, **objective))

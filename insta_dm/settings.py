@@ -63,7 +63,10 @@ class ObjectiveConfig:
             are the same in both).
         auto_mask: the authors' auto-mask (their ``--with-auto-mask``): a pixel counts only where
             the synthesised view matches the target better (mean L1) than the unwarped source does,
-            which drops what moves with the camera and textureless regions.
+            which drops what moves with the camera and textureless regions. Off by default: from
+            scratch, while the warp is still near the identity, it keeps the pixels the initial
+            motion happens to help and so holds on to that motion's direction; one seed of three
+            never left a near-still camera with it (docs/BENCHMARKS.md).
         forward_mask: the authors' forward-warp validity mask: a pixel counts only where the
             source, forward-projected by ego-motion, reaches it (drops disocclusions and pixels
             entering the view).
@@ -76,7 +79,7 @@ class ObjectiveConfig:
     gamma: float = 0.85
     height_prior: float = 0.02
     balance: str = "paper"
-    auto_mask: bool = True
+    auto_mask: bool = False
     forward_mask: bool = True
 
     def __post_init__(self) -> None:

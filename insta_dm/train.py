@@ -1,6 +1,7 @@
 """``insta-dm train``: the paper's schedule on a dataset vis-annotate wrote.
 
-Adam (0.9, 0.999), learning rate 1e-4 halved every 50 epochs, ``p_h`` at a tenth of it; an epoch is
+Adam (0.9, 0.999), learning rate 1e-4 halved every 50 epochs, the Pose-Nets at ten times it and
+``p_h`` at a tenth (``--pose-lr-scale``, ``--height-prior-lr-scale``); an epoch is
 ``epoch_size`` randomly sampled batches (the paper's 1,000) and ``step`` counts batches. One process
 trains on the CPU or one GPU; ``torchrun --nproc-per-node N`` runs the same command with
 DistributedDataParallel (each process takes its share of every epoch's samples; ``batch_size`` is
@@ -70,12 +71,18 @@ LOCK = "lock.json"
 #: Fields that must not change when a run is resumed (they decide what the checkpoint means).
 _FIXED_ON_RESUME = (
     "height", "width", "batch_size", "epoch_size", "max_instances", "arch", "seed", "objective", "min_depth", "max_depth",
+    "pose_lr_scale",
 )  # fmt: skip
 
 
+#: Steps in a row with no pixel in the loss after which a run is stopped as diverged.
+EMPTY_STEPS = 20
+
+
 class NonFiniteLoss(RuntimeError):
-    """A NaN or inf loss, or weights an update made NaN or inf: the run stopped, the last good
-    checkpoint is kept."""
+    """A NaN or inf loss, weights an update made NaN or inf, or a loss with no pixel to count for
+    :data:`EMPTY_STEPS` steps in a row (a diverged motion that sent every pixel out of view, where
+    the loss is 0 and nothing pulls it back): the run stopped, the last good checkpoint is kept."""
 
 
 @dataclass(frozen=True)
@@ -94,11 +101,19 @@ class TrainSummary:
 
 
 def _optimizer(model: InstaDM, cfg: TrainConfig) -> torch.optim.Adam:
-    nets = [p for name, p in model.named_parameters() if name != "height_prior"]
-    groups = [
-        {"params": nets, "lr": cfg.lr},
-        {"params": [model.height_prior], "lr": cfg.lr * cfg.height_prior_lr_scale},
-    ]
+    """Adam on DepthNet (``--lr``), the Pose-Nets (``--lr`` times ``--pose-lr-scale``) and ``p_h``.
+
+    At a scale of 1 the Pose-Nets share DepthNet's group, the two groups runs had before the option
+    existed, so that their checkpoints resume.
+    """
+    nets = list(model.depth_net.parameters())
+    poses = [*model.ego_pose_net.parameters(), *model.obj_pose_net.parameters()]
+    groups = [{"params": nets, "lr": cfg.lr}]
+    if cfg.pose_lr_scale == 1:
+        nets += poses
+    else:
+        groups.append({"params": poses, "lr": cfg.lr * cfg.pose_lr_scale})
+    groups.append({"params": [model.height_prior], "lr": cfg.lr * cfg.height_prior_lr_scale})
     return torch.optim.Adam(groups, betas=(0.9, 0.999))
 
 
@@ -110,6 +125,19 @@ def _check_finite(step: int, loss: torch.Tensor, terms: dict[str, torch.Tensor],
     bad = [f"{n} = {float(v)}" for n, v in zip(names, values.tolist()) if not math.isfinite(v)]
     kept = f"the last good checkpoint is {last}" if last else "no checkpoint was written yet"
     raise NonFiniteLoss(f"step {step}: non-finite loss ({', '.join(bad)}); training stopped, {kept}")
+
+
+def _check_counted(step: int, terms: dict[str, torch.Tensor], empty: int, last: Path | None) -> int:
+    """The count of steps in a row whose loss counted no pixel, with this one; NonFiniteLoss at
+    :data:`EMPTY_STEPS`."""
+    empty = empty + 1 if float(terms["valid_fraction"]) == 0 else 0
+    if empty < EMPTY_STEPS:
+        return empty
+    kept = f"the last good checkpoint is {last}" if last else "no checkpoint was written yet"
+    raise NonFiniteLoss(
+        f"step {step}: no pixel counted in the loss for {EMPTY_STEPS} steps (the predicted motion sends every "
+        f"pixel out of view; a smaller --lr or --pose-lr-scale may help); training stopped, {kept}"
+    )
 
 
 def _check_weights(step: int, model: InstaDM, last: Path | None) -> None:
@@ -248,8 +276,8 @@ def train(
         LockedError: another live run trains into ``cfg.output``.
         OutputError: the run folder cannot be written (no space left, read-only): the previous
             checkpoint is intact.
-        NonFiniteLoss: a NaN or inf loss or weight (names the step; no checkpoint is written
-            after it).
+        NonFiniteLoss: a NaN or inf loss or weight, or no pixel in the loss for
+            :data:`EMPTY_STEPS` steps (names the step; no checkpoint is written after it).
         TrainingInterrupted: SIGINT or SIGTERM; the last finished step was checkpointed first.
     """
     from vis_annotate.run.lock import acquire
@@ -340,6 +368,7 @@ def _train(
     saved = step if state is not None else None  # the step the newest checkpoint holds
     signum = None
     started, first_step = time.monotonic(), step
+    empty = 0  # steps in a row whose loss counted no pixel
 
     try:
         while step < total and signum is None:
@@ -363,6 +392,7 @@ def _train(
                     trained.train()
                     out = trained(batch, autocast=amp)
                     _check_finite(step + 1, out.loss, out.terms, last)
+                    empty = _check_counted(step + 1, out.terms, empty, last)
                     optimizer.zero_grad(set_to_none=True)
                     scaler.scale(out.loss).backward()
                     scaler.step(optimizer)

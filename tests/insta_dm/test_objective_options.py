@@ -189,3 +189,21 @@ def test_depth_range_reaches_the_depth_net():
     old = {k: v for k, v in cfg.to_dict().items() if k not in ("min_depth", "max_depth")}
     assert TrainConfig.from_dict(old).min_depth == 0.1  # a run from before the option: DepthNet's old range
     assert TrainConfig(data="-", output="-").min_depth == 0.01
+
+
+def test_pose_nets_learn_at_their_own_rate_and_older_runs_keep_two_groups():
+    from insta_dm.config import TrainConfig, build_model
+    from insta_dm.train import _optimizer
+
+    cfg = TrainConfig(data="-", output="-", height=64, width=96, lr=1e-4, pretrained="none")
+    model = build_model(cfg)
+    groups = _optimizer(model, cfg).param_groups
+    assert [g["lr"] for g in groups] == pytest.approx([1e-4, 1e-3, 1e-5])  # DepthNet, Pose-Nets x10, p_h
+    poses = [*model.ego_pose_net.parameters(), *model.obj_pose_net.parameters()]
+    assert [id(p) for p in groups[1]["params"]] == [id(p) for p in poses]
+    assert [id(p) for p in groups[0]["params"]] == [id(p) for p in model.depth_net.parameters()]
+    # A run from before the option trained the Pose-Nets in DepthNet's group: its optimizer state fits.
+    old = TrainConfig.from_dict({k: v for k, v in cfg.to_dict().items() if k != "pose_lr_scale"})
+    assert old.pose_lr_scale == 1
+    groups = _optimizer(model, old).param_groups
+    assert [len(g["params"]) for g in groups] == [len(list(model.parameters())) - 1, 1]

@@ -150,6 +150,27 @@ def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(dataset, tmp_path, mo
     assert [s for s, _ in list_checkpoints(tmp_path / "run")] == [2]
 
 
+def test_a_loss_that_counts_no_pixel_for_steps_on_end_stops_the_run(dataset, tmp_path, monkeypatch):
+    import insta_dm.train as training
+
+    forward = InstaDM.forward
+    calls = {"n": 0}
+
+    def diverged(self, batch, **kw):  # from the third step on, every pixel has left the view
+        out = forward(self, batch, **kw)
+        calls["n"] += 1
+        if calls["n"] >= 3:
+            out.terms["valid_fraction"] = torch.tensor(0.0)
+        return out
+
+    monkeypatch.setattr(InstaDM, "forward", diverged)
+    monkeypatch.setattr(training, "EMPTY_STEPS", 2)
+    with pytest.raises(training.NonFiniteLoss, match=r"step 4: no pixel counted in the loss for 2 steps") as e:
+        train(_config(dataset, tmp_path / "run", epochs=3, epoch_size=2), progress=False)
+    assert "step_00000002.pt" in str(e.value)
+    assert [s for s, _ in list_checkpoints(tmp_path / "run")] == [2]
+
+
 def test_not_a_dataset_is_one_clear_error(tmp_path):
     (tmp_path / "data" / "image").mkdir(parents=True)
     args = ["train", "--data", str(tmp_path / "data"), "--output", str(tmp_path / "run"), "--workers", "0"]
@@ -204,7 +225,7 @@ def test_tensorboard_gets_every_term_and_the_sample_images(dataset, tmp_path):
 def test_the_loss_goes_down_on_driving_scenes(driving_vis_dataset, tmp_path):
     """A short run on 3D driving scenes (whose photometric consistency holds): the loss falls."""
     run_dir = tmp_path / "run"
-    train(_config(driving_vis_dataset, run_dir, epochs=3, epoch_size=10, lr=5e-4), progress=False)
+    train(_config(driving_vis_dataset, run_dir, epochs=3, epoch_size=10, lr=2e-4), progress=False)
     rows = _rows(run_dir)
     assert [r["step"] for r in rows] == list(range(1, 31))
     first, last = rows[:6], rows[-6:]
