@@ -246,6 +246,8 @@ OBJECTIVE_HELP = {
     "code (sums of the four directions' means, (1 - SSIM)/2, L1 smoothness over three frames)",
     "auto_mask": "the authors' auto-mask (pixels the unwarped source explains better are left out)",
     "forward_mask": "the authors' forward-warp validity mask (pixels no source pixel reaches are left out)",
+    "min_reprojection": "monodepth2's per-pixel minimum: a target pixel counts only from the neighbour that "
+    "reconstructs it better",
 }
 #: Objective fields offered under another option name than their own (``--objective paper|authors``).
 OPTION_NAMES = {"balance": "objective"}

@@ -161,6 +161,8 @@ class InstaDM(nn.Module):
         w = cfg.weights
         authors = cfg.balance == "authors"
         error = photometric_error(v["dst"], view.image, gamma=cfg.gamma, valid=view.mask, halve_ssim=authors)
+        if cfg.min_reprojection:
+            mask = better_source(error, mask)
         weight = (1 - view.inconsistency) * mask
         reduce = _sum_of_view_means if authors else masked_mean
         smoothness = edge_aware_smoothness(depth, frames, squared=not authors)
@@ -289,6 +291,31 @@ class InstaDM(nn.Module):
         target = v["dst"][owner] * v["dst_masks"][owner, slot, None]
         with torch.autocast("cuda", enabled=autocast):
             return pose_vec_to_mat(self.obj_pose_net(moved, target).float())
+
+
+def better_source(error: Tensor, mask: Tensor) -> Tensor:
+    """monodepth2's minimum reprojection as a mask: each target pixel kept in the one view (from the
+    previous or from the next frame) whose photometric error there is smaller.
+
+    Args:
+        error: ``[V, 1, H, W]`` per-pixel photometric error of the four directed views (blocks of
+            ``V / 4`` rows in :func:`_views`' order: previous -> target, target -> previous,
+            next -> target, target -> next).
+        mask: ``[V, 1, H, W]`` the pixels each view counts.
+
+    Returns:
+        ``[V, 1, H, W]`` the mask with each target pixel left in at most one of its two views (where
+        only one counts it, that one); the views into the neighbours unchanged.
+    """
+    dims = check_shape(error, "V 1 H W", "error")
+    check_shape(mask, "V 1 H W", "mask", dims)
+    if dims["V"] % 4:
+        raise ValueError(f"error: expected four directed views a snippet (V a multiple of 4), got V = {dims['V']}")
+    with torch.no_grad():
+        ranked = error.masked_fill(mask <= 0, float("inf")).chunk(4)
+        prev_better = ranked[0] <= ranked[2]  # a pixel neither counts stays out of both
+        from_prev, into_prev, from_next, into_next = mask.chunk(4)
+        return torch.cat([from_prev * prev_better, into_prev, from_next * ~prev_better, into_next])
 
 
 def _sum_of_view_means(value: Tensor, weight: Tensor, normalizer: Tensor | None = None) -> Tensor:

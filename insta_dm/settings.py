@@ -70,6 +70,11 @@ class ObjectiveConfig:
         forward_mask: the authors' forward-warp validity mask: a pixel counts only where the
             source, forward-projected by ego-motion, reaches it (drops disocclusions and pixels
             entering the view).
+        min_reprojection: monodepth2's per-pixel minimum over the target's two sources: a target
+            pixel counts, in ``L_p`` and ``L_g``, only in the view from the neighbour that
+            reconstructs it better (photometric error), so what one neighbour does not see (an
+            occlusion, the view's edge) is taken from the other; the neighbours' own views (from
+            the target) are kept whole. Neither the paper nor the authors' code does this.
     """
 
     weights: LossWeights = field(default_factory=LossWeights)
@@ -81,6 +86,7 @@ class ObjectiveConfig:
     balance: str = "paper"
     auto_mask: bool = False
     forward_mask: bool = True
+    min_reprojection: bool = False
 
     def __post_init__(self) -> None:
         if self.object_warp not in OBJECT_WARPS:

@@ -207,3 +207,58 @@ def test_pose_nets_learn_at_their_own_rate_and_older_runs_keep_two_groups():
     assert old.pose_lr_scale == 1
     groups = _optimizer(model, old).param_groups
     assert [len(g["params"]) for g in groups] == [len(list(model.parameters())) - 1, 1]
+
+
+# ---- monodepth2's minimum reprojection ----------------------------------------------------------
+
+
+def test_better_source_keeps_each_target_pixel_in_the_view_that_reconstructs_it_better():
+    from insta_dm.model import better_source
+
+    low, high = torch.full((1, 1, H, W), 0.1), torch.full((1, 1, H, W), 0.5)
+    left = torch.zeros(1, 1, H, W, dtype=torch.bool)
+    left[..., : W // 2] = True
+    from_prev = torch.where(left, low, high)  # the previous frame reconstructs the left half better
+    from_next = torch.where(left, high, low)
+    error = torch.cat([from_prev, high, from_next, high])
+    mask = torch.ones(4, 1, H, W)
+    mask[0, :, 0] = 0  # the previous frame does not reach the top row
+    kept = better_source(error, mask)
+    expected_prev = left.float()
+    expected_prev[..., 0, :] = 0
+    assert torch.equal(kept[0], expected_prev[0])
+    assert torch.equal(kept[2], 1 - expected_prev[0])  # the rest, top row included, from the next frame
+    assert torch.equal(kept[[1, 3]], mask[[1, 3]])  # the views into the neighbours are whole
+    assert (kept[0] * kept[2]).sum() == 0  # one owner a pixel
+    with pytest.raises(ValueError, match="multiple of 4"):
+        better_source(error[:3], mask[:3])
+
+
+class _Still(torch.nn.Module):
+    """Constant depth, or (as a Pose-Net) no motion."""
+
+    def depth(self, image):
+        return torch.full_like(image[:, :1], 5.0)
+
+    def forward(self, first, second):
+        return first.new_zeros(first.shape[0], 6)
+
+
+def test_min_reprojection_takes_the_target_from_the_neighbour_that_sees_it():
+    g = torch.Generator().manual_seed(0)
+    tgt = torch.rand(1, 3, 32, 32, generator=g)
+    noise = torch.rand(1, 3, 32, 32, generator=g)  # a still camera whose next frame is covered up
+    batch = {
+        "tgt": tgt, "refs": torch.stack([tgt, noise], 1),
+        "K": torch.tensor([[[20.0, 0, 16], [0, 20, 16], [0, 0, 1]]]),
+        "tgt_masks": torch.zeros(1, 2, 0, 32, 32), "ref_masks": torch.zeros(1, 2, 0, 32, 32),
+    }  # fmt: skip
+    losses = {}
+    for on in (False, True):
+        config = ObjectiveConfig(instances=False, forward_mask=False, min_reprojection=on)
+        model = InstaDM(_Still(), _Still(), _Still(), config)
+        losses[on] = float(model(batch).terms["photometric"])
+    # Without it the target's view from the covered frame counts in full; with it only the view into
+    # that frame does (the target's pixels all come from the previous frame, which matches exactly).
+    assert losses[True] < 0.75 * losses[False]
+    assert losses[True] > 0
