@@ -40,9 +40,13 @@ _FLOW_FIELDS = tuple(f.name for f in flow_fields())
 
 
 def _per_process(kind: str, cfg: RunConfig, fields: tuple[str, ...], build: Callable[[RunConfig], Any]) -> Any:
-    """``build(cfg)``, once per process and value of the ``fields`` it is built from."""
-    values = cfg.to_dict()
-    key = [kind, {f: values[f] for f in fields}]
+    """``build(cfg)``, once per process and value of the ``fields`` it is built from.
+
+    Called for every frame a sequence reads: the key is made from the ``fields`` alone (plain
+    values), not from :meth:`RunConfig.to_dict`, whose deep copy of the whole configuration cost
+    about 2.5 ms a call.
+    """
+    key = [kind, {f: getattr(cfg, f) for f in fields}]
     if "detections" in fields and cfg.segmenter == "coco-json" and Path(cfg.detections).is_file():
         st = Path(cfg.detections).stat()  # a rewritten file is read again
         key.append([st.st_size, st.st_mtime_ns])
