@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import struct
 from pathlib import Path
@@ -14,7 +15,7 @@ from pycocotools import mask as mask_utils
 
 from vis_annotate.classes import track_category
 from vis_annotate.instances import TrackedInstances
-from vis_annotate.writers.atomic import atomic_path, write_json
+from vis_annotate.writers.atomic import atomic_path, write_bytes, write_json
 from vis_annotate.writers.instadm import (
     read_flow,
     segmentation_stack,
@@ -69,6 +70,13 @@ class TestImage:
         assert error[:, :8].max() <= 4 and error[:, -8:].max() <= 4, "channels swapped?"
         assert no_temp_files(tmp_path)
 
+    def test_bytes_are_those_of_the_bgr_copy_encoded(self, tmp_path):
+        """The channel swap by cv2.cvtColor writes the bytes numpy's reversed copy did."""
+        rgb = np.random.default_rng(1).integers(0, 256, (H, W, 3), dtype=np.uint8)
+        write_image(tmp_path / "a.jpg", rgb, quality=90)
+        ok, expected = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, 90])
+        assert ok and (tmp_path / "a.jpg").read_bytes() == expected.tobytes()
+
     @pytest.mark.parametrize("bad", [np.zeros((H, W), np.uint8), np.zeros((H, W, 3), np.float32)])
     def test_rejects_bad_input_naming_file(self, tmp_path, bad):
         with pytest.raises(ValueError, match="x.jpg"):
@@ -110,6 +118,14 @@ class TestSegmentation:
         np.testing.assert_array_equal(stack[1], frame.masks[1])  # track 2 before track 7
         np.testing.assert_array_equal(stack[2], frame.masks[0])
 
+    def test_bytes_are_those_of_np_save(self, tmp_path):
+        """Header and array written apart give the file np.save gives."""
+        frame = boxes((1, CAR, 0, 4, 0, 4), (2, PERSON, 10, 20, 10, 20))
+        write_segmentation(tmp_path / "a.npy", frame)
+        expected = io.BytesIO()
+        np.save(expected, segmentation_stack(frame))
+        assert (tmp_path / "a.npy").read_bytes() == expected.getvalue()
+
     def test_frame_without_instances(self, tmp_path):
         write_segmentation(tmp_path / "a.npy", TrackedInstances.empty(H, W))
         stack = np.load(tmp_path / "a.npy")
@@ -131,6 +147,12 @@ class TestFlow:
         np.testing.assert_array_equal(read_flow(path), flow)
         assert no_temp_files(tmp_path)
 
+    @pytest.mark.parametrize("dtype", [np.float32, np.float64])
+    def test_a_strided_or_float64_flow_is_written_as_contiguous_float32(self, tmp_path, dtype):
+        flow = np.random.default_rng(2).normal(size=(H, 2 * W, 2)).astype(dtype)[:, ::2]
+        write_flow(tmp_path / "a.flo", flow)
+        np.testing.assert_array_equal(read_flow(tmp_path / "a.flo"), flow.astype(np.float32))
+
     def test_read_errors_name_the_file(self, tmp_path):
         with pytest.raises(ValueError, match="missing.flo"):
             read_flow(tmp_path / "missing.flo")
@@ -149,6 +171,12 @@ class TestFlow:
     def test_rejects_bad_shape(self, tmp_path):
         with pytest.raises(ValueError, match="x.flo"):
             write_flow(tmp_path / "x.flo", np.zeros((H, W, 3), np.float32))
+
+
+def test_write_bytes_writes_its_chunks_in_order(tmp_path):
+    write_bytes(tmp_path / "a.bin", b"head", memoryview(b"er"), np.arange(3, dtype="<u2"))
+    assert (tmp_path / "a.bin").read_bytes() == b"header\x00\x00\x01\x00\x02\x00"
+    assert no_temp_files(tmp_path)
 
 
 def test_atomic_path_keeps_old_file_on_failure(tmp_path):

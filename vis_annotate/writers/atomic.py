@@ -16,6 +16,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 __all__ = ["OutputError", "atomic_path", "output_errors", "write_bytes", "write_json"]
 
 # errno -> (what is wrong, what to do)
@@ -76,10 +78,16 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
 
 
-def write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (parent folders created)."""
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
+def write_bytes(path: str | Path, *chunks: bytes | memoryview | np.ndarray) -> None:
+    """Write ``chunks`` one after the other to ``path``, atomically (parent folders created).
+
+    A chunk is anything with a C-contiguous buffer (bytes, a memoryview, a numpy array, whose
+    bytes in memory order are written): a header and a large array go out without first being
+    joined into one copy.
+    """
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        for chunk in chunks:
+            f.write(chunk)
 
 
 def write_json(path: str | Path, obj: Any, *, indent: int | None = None) -> None:

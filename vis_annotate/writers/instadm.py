@@ -50,10 +50,11 @@ def write_image(path: str | Path, rgb: np.ndarray, quality: int = 95) -> None:
         raise ValueError(f"{path}: expected an [H, W, 3] uint8 RGB image, got {rgb.dtype} {rgb.shape}")
     if not 0 <= quality <= 100:
         raise ValueError(f"JPEG quality must be in 0..100, got {quality}")
-    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)  # the channel swap as OpenCV's copy, not numpy's strided one
+    ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
         raise ValueError(f"{path}: OpenCV could not encode the image as JPEG")
-    write_bytes(path, buf.tobytes())
+    write_bytes(path, buf)
 
 
 def write_cam(path: str | Path, K: np.ndarray) -> None:
@@ -106,10 +107,12 @@ def write_segmentation(path: str | Path, instances: TrackedInstances) -> None:
         path: the ``.npy`` file.
         instances: the tracked instances of the frame, masks ``[M, H, W]``.
     """
-    # Through memory: numpy's own file writes report a full disk without its errno.
-    buffer = io.BytesIO()
-    np.save(buffer, segmentation_stack(instances))
-    write_bytes(path, buffer.getvalue())
+    stack = segmentation_stack(instances)
+    # The header through memory and the array as it lies (not np.save: numpy's own file writes
+    # report a full disk without its errno, and np.save into memory copies the stack twice).
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, np.lib.format.header_data_from_array_1_0(stack))
+    write_bytes(path, header.getvalue(), stack)
 
 
 _FLO_MAGIC = 202021.25  # "PIEH" read as a little-endian float32
@@ -127,7 +130,7 @@ def write_flow(path: str | Path, flow: np.ndarray) -> None:
         raise ValueError(f"{path}: expected an [H, W, 2] flow field, got shape {flow.shape}")
     h, w = flow.shape[:2]
     header = np.array([_FLO_MAGIC], "<f4").tobytes() + np.array([w, h], "<i4").tobytes()
-    write_bytes(path, header + np.ascontiguousarray(flow, dtype="<f4").tobytes())
+    write_bytes(path, header, np.ascontiguousarray(flow, dtype="<f4"))
 
 
 def read_flow(path: str | Path) -> np.ndarray:

@@ -66,7 +66,7 @@ def write_instance_map(
     ok, buf = cv2.imencode(".png", ids, _PNG_FAST)
     if not ok:
         raise ValueError(f"{path}: OpenCV could not encode the id map as PNG")
-    write_bytes(path, buf.tobytes())
+    write_bytes(path, buf)
 
 
 def read_instance_map(path: str | Path) -> np.ndarray:
