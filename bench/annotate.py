@@ -1,9 +1,10 @@
 """Throughput of `vis-annotate run` at 832x256 with imported detections and DIS flow.
 
 For each DIS preset asked for, one measurement times DIS flow alone (forward + backward on frames
-already in memory: the floor), the whole run serially and the whole run with --jobs, and reports
-frames per second, the ratio of the whole run's time to flow alone, and each stage's frames per
-second (from the serial run's per-stage timers; stages on other threads overlap).
+already in memory, each of the ways in FLOOR_WAYS; the floor is the fastest), the whole run
+serially and the whole run with --jobs, and reports frames per second, the ratio of the whole
+run's time to the floor, and each stage's frames per second (from the serial run's per-stage
+timers; stages on other threads overlap).
 
 With --baseline DIR (a checkout of another version, e.g. `git worktree add /tmp/base main`), the
 same measurement runs on that version too, in a subprocess importing its code, alternating with
@@ -26,27 +27,63 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 HERE = Path(__file__).resolve()
 STAGES = ("read", "segment", "flow", "occlusion", "track", "write")
 
 
-def flow_alone(input_dir: Path, preset: str) -> tuple[float, int]:
-    """Seconds DIS takes for every frame pair of the input (frames decoded beforehand)."""
-    from vis_annotate.flow import DISFlow
+#: The ways DIS alone is timed; the floor is the fastest on the machine at hand, whichever way the
+#: run computes its flows, so that the ratio cannot be lowered by slowing the floor down.
+FLOOR_WAYS = {
+    "pool": "one DIS on OpenCV's thread pool, forward then backward",
+    "one thread": "one DIS on one OpenCV thread, forward then backward",
+    "fwd+bwd at once": "two DIS on one OpenCV thread each, forward and backward at once",
+}
+
+
+def _time_pairs(frames: list, preset: str, way: str) -> float:
+    """Seconds DIS takes for the pairs of ``frames`` (RGB, decoded beforehand) run ``way``
+    (a key of :data:`FLOOR_WAYS`), grey conversion included, as the run does it."""
+    import cv2
+
+    from vis_annotate.flow import DIS_PRESETS
+
+    default = cv2.getNumThreads()
+    cv2.setNumThreads(default if way == "pool" else 1)
+    forward, backward = (cv2.DISOpticalFlow_create(DIS_PRESETS[preset]) for _ in range(2))
+    pool = ThreadPoolExecutor(max_workers=1)
+    try:
+        t0 = time.perf_counter()
+        for a, b in zip(frames, frames[1:]):
+            g1, g2 = (cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in (a, b))
+            if way == "fwd+bwd at once":
+                back = pool.submit(backward.calc, g2, g1, None)
+                forward.calc(g1, g2, None)
+                back.result()
+            else:
+                forward.calc(g1, g2, None)
+                forward.calc(g2, g1, None)
+        return time.perf_counter() - t0
+    finally:
+        pool.shutdown()
+        cv2.setNumThreads(default)
+
+
+def flow_alone(input_dir: Path, preset: str) -> tuple[dict[str, float], int]:
+    """Seconds DIS takes for every frame pair of the input (frames decoded beforehand), each way
+    of :data:`FLOOR_WAYS`, and the number of pairs. Written with OpenCV directly, so that every
+    version measured gets the same floor."""
     from vis_annotate.sources import FolderSource
 
-    dis = DISFlow(preset)
     source = FolderSource(input_dir)
-    seconds, pairs = 0.0, 0
+    seconds, pairs = dict.fromkeys(FLOOR_WAYS, 0.0), 0
     for name in source.names():
         seq = source.sequence(name)
         frames = [seq.read(i) for i in range(len(seq))]
-        t0 = time.perf_counter()
-        for a, b in zip(frames, frames[1:]):
-            dis.pair(a, b)
-        seconds += time.perf_counter() - t0
+        for way in FLOOR_WAYS:
+            seconds[way] += _time_pairs(frames, preset, way)
         pairs += len(frames) - 1
     return seconds, pairs
 
@@ -74,13 +111,14 @@ def whole_run(data: Path, out: Path, preset: str, jobs: int) -> tuple[float, dic
 def measure(data: Path, work: Path, preset: str, jobs: int) -> dict:
     """One measurement of the version on ``sys.path``: frames per second and ratios."""
     frames = sum(len(list(d.glob("*.png"))) for d in (data / "input").iterdir())
-    flow_s, pairs = flow_alone(data / "input", preset)
+    ways, pairs = flow_alone(data / "input", preset)
     serial, stages = whole_run(data, work / "out-1", preset, 1)
     parallel, _ = whole_run(data, work / f"out-{jobs}", preset, jobs)
-    # Flow alone per frame pair; the run handles one more frame than pairs per sequence.
-    flow_per_frame = flow_s / pairs
+    # Flow alone per frame pair, the fastest way; the run handles one more frame than pairs per sequence.
+    flow_per_frame = min(ways.values()) / pairs
     return {
         "flow fps": 1 / flow_per_frame,
+        **{f"flow fps ({way})": pairs / s for way, s in ways.items()},
         "run fps (1 job)": frames / serial,
         f"run fps ({jobs} jobs)": frames / parallel,
         "run/flow (1 job)": serial / (flow_per_frame * frames),

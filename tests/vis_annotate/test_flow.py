@@ -95,6 +95,55 @@ def test_dis_flow_survives_pickling():
     assert dis(a, a).shape == (64, 64, 2)
 
 
+@pytest.mark.parametrize("threads", [1, None])
+def test_dis_pair_on_two_threads_gives_the_flows_of_one_instance_in_turn(threads):
+    """The backward flow on its own thread and DIS instance is the flow one instance gives
+    after the forward one, on one OpenCV thread (as a run has it) and on OpenCV's pool."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(threads if threads is not None else before)
+    try:
+        frames = [texture(96, 160, seed) for seed in range(4)]
+        dis, reference = DISFlow("medium"), cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+        for a, b in zip(frames, frames[1:]):
+            g1, g2 = (cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in (a, b))
+            fwd, bwd = dis.pair(a, b)
+            np.testing.assert_array_equal(fwd, reference.calc(g1, g2, None))
+            np.testing.assert_array_equal(bwd, reference.calc(g2, g1, None))
+            assert fwd.flags.c_contiguous and bwd.flags.c_contiguous
+    finally:
+        cv2.setNumThreads(before)
+
+
+def test_dis_pair_waits_for_the_backward_flow_when_the_forward_one_fails(monkeypatch):
+    from vis_annotate.flow import methods
+
+    dis = DISFlow("fast")
+    a = texture(64, 64)
+    dis.pair(a, a)  # the backward thread exists
+    backward_done = []
+
+    def calc(d, g1, g2):
+        if d is dis._dis:
+            raise cv2.error("forward failed")
+        backward_done.append(True)
+        return np.zeros((*g1.shape, 2), np.float32)
+
+    monkeypatch.setattr(methods, "_dis_calc", calc)
+    with pytest.raises(cv2.error, match="forward failed"):
+        dis.pair(a, a)
+    assert backward_done == [True]
+
+
+def test_dis_pair_survives_pickling_after_use():
+    import pickle
+
+    dis = DISFlow("fast")
+    a = texture(64, 64)
+    fwd, bwd = dis.pair(a, a)
+    again = pickle.loads(pickle.dumps(dis))
+    np.testing.assert_array_equal(again.pair(a, a)[1], bwd)
+
+
 def test_warp_backward_samples_at_x_plus_flow():
     img = np.arange(20 * 30, dtype=np.float32).reshape(20, 30)
     flow = np.zeros((20, 30, 2), np.float32)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 from pathlib import Path
 from typing import Protocol
@@ -76,6 +77,12 @@ class FlowMethod(Protocol):
 class DISFlow:
     """OpenCV DIS optical flow on grey images.
 
+    :meth:`pair` computes the backward flow on a thread of its own (with a second DIS instance)
+    while the forward flow is computed on the caller's: OpenCV releases the GIL, so on two cores
+    a pair takes about the time of one flow. Two DIS instances on one OpenCV thread each use less
+    CPU than one instance on OpenCV's thread pool for the same pair (``docs/BENCHMARKS.md``,
+    2026-12-24); the flows are the same either way.
+
     Frames of under 32 rows or columns, which DIS crashes on, are padded to 32 by repeating their
     last row and column, and the flow is cropped back to the frame.
 
@@ -89,31 +96,50 @@ class DISFlow:
         self.name = f"dis-{preset}"
         self.preset = preset
         self._dis = cv2.DISOpticalFlow_create(DIS_PRESETS[preset])
+        self._backward: tuple[cv2.DISOpticalFlow, ThreadPoolExecutor] | None = None  # made on the first pair
 
     def __getstate__(self) -> dict:
-        # cv2 objects cannot be pickled; rebuild in worker processes.
+        # cv2 objects and threads cannot be pickled; rebuild in worker processes.
         return {"preset": self.preset}
 
     def __setstate__(self, state: dict) -> None:
         self.__init__(state["preset"])
 
     def __call__(self, first: np.ndarray, second: np.ndarray) -> np.ndarray:
-        return self._calc(_grey(first), _grey(second))
+        return _dis_calc(self._dis, _grey(first), _grey(second))
 
     def pair(self, first: np.ndarray, second: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Forward and backward flow, computed at once on two threads (the caller's and this
+        instance's backward thread)."""
         g1, g2 = _grey(first), _grey(second)
-        return self._calc(g1, g2), self._calc(g2, g1)
+        dis_back, pool = self._backward_stage()
+        backward = pool.submit(_dis_calc, dis_back, g2, g1)
+        try:
+            forward = _dis_calc(self._dis, g1, g2)
+        finally:
+            flow_back = backward.result()  # waited for even when the forward flow failed
+        return forward, flow_back
 
     def pairs(self, firsts: list[np.ndarray], seconds: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
         return [self.pair(a, b) for a, b in zip(firsts, seconds)]
 
-    def _calc(self, g1: np.ndarray, g2: np.ndarray) -> np.ndarray:
-        h, w = g1.shape
-        # Padded below and to the right, so that pixel (x, y) stays where it is.
-        pad = (0, max(_DIS_MIN_SIDE - h, 0), 0, max(_DIS_MIN_SIDE - w, 0))
-        if any(pad):
-            g1, g2 = (cv2.copyMakeBorder(g, *pad, cv2.BORDER_REPLICATE) for g in (g1, g2))
-        return np.ascontiguousarray(self._dis.calc(g1, g2, None)[:h, :w], dtype=np.float32)
+    def _backward_stage(self) -> tuple[cv2.DISOpticalFlow, ThreadPoolExecutor]:
+        """The second DIS instance and the thread that runs it, made on first use."""
+        if self._backward is None:
+            pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vis-annotate-dis-backward")
+            self._backward = (cv2.DISOpticalFlow_create(DIS_PRESETS[self.preset]), pool)
+        return self._backward
+
+
+def _dis_calc(dis: cv2.DISOpticalFlow, g1: np.ndarray, g2: np.ndarray) -> np.ndarray:
+    """Flow from grey ``g1`` to ``g2`` by ``dis``, ``[H, W, 2]`` float32 (small frames padded, see
+    :class:`DISFlow`)."""
+    h, w = g1.shape
+    # Padded below and to the right, so that pixel (x, y) stays where it is.
+    pad = (0, max(_DIS_MIN_SIDE - h, 0), 0, max(_DIS_MIN_SIDE - w, 0))
+    if any(pad):
+        g1, g2 = (cv2.copyMakeBorder(g, *pad, cv2.BORDER_REPLICATE) for g in (g1, g2))
+    return np.ascontiguousarray(dis.calc(g1, g2, None)[:h, :w], dtype=np.float32)
 
 
 def _grey(rgb: np.ndarray) -> np.ndarray:
