@@ -144,6 +144,34 @@ def test_dis_pair_survives_pickling_after_use():
     np.testing.assert_array_equal(again.pair(a, a)[1], bwd)
 
 
+def _non_occluded_before(flow, flow_back, rule):
+    """The check as written before 2026-12-24 (warp, then every term a temporary of its own)."""
+    h, w = flow.shape[:2]
+    b_w = warp_backward(flow_back, flow)
+    xs = np.arange(w, dtype=np.float32)[None, :] + flow[..., 0]
+    ys = np.arange(h, dtype=np.float32)[:, None] + flow[..., 1]
+    inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
+    s = flow + b_w
+    diff_sq = s[..., 0] ** 2 + s[..., 1] ** 2
+    f_sq = flow[..., 0] ** 2 + flow[..., 1] ** 2
+    if rule == "instadm":
+        return (diff_sq < np.maximum(0.0025 * f_sq, 9.0)) & inside
+    return (diff_sq <= 0.01 * (f_sq + b_w[..., 0] ** 2 + b_w[..., 1] ** 2) + 0.5) & inside
+
+
+@pytest.mark.parametrize("rule", ["instadm", "unflow"])
+@pytest.mark.parametrize("seed", range(3))
+def test_occlusion_gives_the_masks_it_gave_before_its_rewrite(rule, seed):
+    rng = np.random.default_rng(seed)
+    f = cv2.GaussianBlur((rng.normal(size=(64, 96, 2)) * 6).astype(np.float32), (0, 0), 3)
+    b = -f + rng.normal(scale=[0.5, 2, 4][seed], size=f.shape).astype(np.float32)
+    keep = b.copy()
+    valid = non_occluded(f, b, rule)
+    np.testing.assert_array_equal(valid, _non_occluded_before(f, b, rule))
+    assert 0 < valid.mean() < 1 or seed == 0
+    np.testing.assert_array_equal(b, keep)  # the flows are left as they were
+
+
 def test_warp_backward_samples_at_x_plus_flow():
     img = np.arange(20 * 30, dtype=np.float32).reshape(20, 30)
     flow = np.zeros((20, 30, 2), np.float32)

@@ -8,7 +8,9 @@ __getattr__, __all__ = lazy_face(
     __name__,
     {
         "config": ["FlowConfig", "RAFT_ITERS", "flow_fields"],
-        "methods": ["FlowMethod", "DISFlow", "RaftFlow", "DIS_PRESETS", "build_flow", "warp_backward", "warp_masks"],
+        "methods": [
+            "FlowMethod", "DISFlow", "RaftFlow", "DIS_PRESETS", "build_flow", "warp_backward", "flow_targets", "warp_masks",
+        ],  # fmt: skip
         "occlusion": ["OCCLUSION_RULES", "non_occluded"],
     },
 )

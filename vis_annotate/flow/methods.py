@@ -36,6 +36,7 @@ __all__ = [
     "DIS_PRESETS",
     "build_flow",
     "warp_backward",
+    "flow_targets",
     "warp_masks",
 ]
 
@@ -273,10 +274,19 @@ def warp_backward(image: np.ndarray, flow: np.ndarray, *, interpolation: int = c
     Returns:
         Same shape as ``image``; pixels that sample outside the image are 0.
     """
+    xs, ys = flow_targets(flow)
+    return cv2.remap(image, xs, ys, interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def flow_targets(flow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the flow moves each pixel: ``x + u`` and ``y + v``, ``[H, W]`` float32 each (the
+    positions :func:`warp_backward` samples at).
+
+    Args:
+        flow: ``[H, W, 2]`` flow.
+    """
     xs, ys = _grid(*flow.shape[:2])
-    return cv2.remap(
-        image, xs + flow[..., 0], ys + flow[..., 1], interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0
-    )
+    return xs + flow[..., 0], ys + flow[..., 1]
 
 
 def warp_masks(masks: Sequence[BoxedMask], flow_back: np.ndarray) -> list[BoxedMask]:

@@ -17,9 +17,10 @@ Pixels whose ``x + f(x)`` leaves the image are occluded under both rules.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
-from vis_annotate.flow.methods import warp_backward
+from vis_annotate.flow.methods import flow_targets
 
 __all__ = ["OCCLUSION_RULES", "non_occluded"]
 
@@ -55,16 +56,22 @@ def non_occluded(
     if flow.shape != flow_back.shape or flow.ndim != 3 or flow.shape[2] != 2:
         raise ValueError(f"expected two [H, W, 2] flows, got {flow.shape} and {flow_back.shape}")
     h, w = flow.shape[:2]
-    b_w = warp_backward(flow_back, flow)
-    xs = np.arange(w, dtype=np.float32)[None, :] + flow[..., 0]
-    ys = np.arange(h, dtype=np.float32)[:, None] + flow[..., 1]
+    xs, ys = flow_targets(flow)  # where each pixel lands: the remap's positions and the inside test's
+    b_w = cv2.remap(flow_back, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
-    s = flow + b_w
-    diff_sq = s[..., 0] ** 2 + s[..., 1] ** 2
-    f_sq = flow[..., 0] ** 2 + flow[..., 1] ** 2
+    f_sq = _squared_norm(flow)
     if rule == "instadm":
         # |f + b_w| < max(0.05 |f|, 3)  <=>  |f + b_w|^2 < max(0.0025 |f|^2, 9)
+        diff_sq = _squared_norm(np.add(flow, b_w, out=b_w))  # in b_w's memory: not needed after
         consistent = diff_sq < np.maximum(0.0025 * f_sq, 9.0)
     else:
+        diff_sq = _squared_norm(flow + b_w)
         consistent = diff_sq <= alpha1 * (f_sq + b_w[..., 0] ** 2 + b_w[..., 1] ** 2) + alpha2
     return consistent & inside
+
+
+def _squared_norm(v: np.ndarray) -> np.ndarray:
+    """``v[..., 0] ** 2 + v[..., 1] ** 2`` of ``[H, W, 2]`` float32, one temporary fewer."""
+    out = np.square(v[..., 0])
+    out += np.square(v[..., 1])
+    return out
