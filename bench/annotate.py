@@ -43,9 +43,9 @@ FLOOR_WAYS = {
 }
 
 
-def _time_pairs(frames: list, preset: str, way: str) -> float:
-    """Seconds DIS takes for the pairs of ``frames`` (RGB, decoded beforehand) run ``way``
-    (a key of :data:`FLOOR_WAYS`), grey conversion included, as the run does it."""
+def _time_pairs(frames: list, preset: str, way: str) -> tuple[float, float]:
+    """Wall and CPU seconds DIS takes for the pairs of ``frames`` (RGB, decoded beforehand) run
+    ``way`` (a key of :data:`FLOOR_WAYS`), grey conversion included, as the run does it."""
     import cv2
 
     from vis_annotate.flow import DIS_PRESETS
@@ -55,7 +55,7 @@ def _time_pairs(frames: list, preset: str, way: str) -> float:
     forward, backward = (cv2.DISOpticalFlow_create(DIS_PRESETS[preset]) for _ in range(2))
     pool = ThreadPoolExecutor(max_workers=1)
     try:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for a, b in zip(frames, frames[1:]):
             g1, g2 = (cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in (a, b))
             if way == "fwd+bwd at once":
@@ -65,39 +65,41 @@ def _time_pairs(frames: list, preset: str, way: str) -> float:
             else:
                 forward.calc(g1, g2, None)
                 forward.calc(g2, g1, None)
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, time.process_time() - c0
     finally:
         pool.shutdown()
         cv2.setNumThreads(default)
 
 
-def flow_alone(input_dir: Path, preset: str) -> tuple[dict[str, float], int]:
-    """Seconds DIS takes for every frame pair of the input (frames decoded beforehand), each way
-    of :data:`FLOOR_WAYS`, and the number of pairs. Written with OpenCV directly, so that every
-    version measured gets the same floor."""
+def flow_alone(input_dir: Path, preset: str) -> tuple[dict[str, tuple[float, float]], int]:
+    """Wall and CPU seconds DIS takes for every frame pair of the input (frames decoded
+    beforehand), each way of :data:`FLOOR_WAYS`, and the number of pairs. Written with OpenCV
+    directly, so that every version measured gets the same floor."""
     from vis_annotate.sources import FolderSource
 
     source = FolderSource(input_dir)
-    seconds, pairs = dict.fromkeys(FLOOR_WAYS, 0.0), 0
+    seconds, pairs = dict.fromkeys(FLOOR_WAYS, (0.0, 0.0)), 0
     for name in source.names():
         seq = source.sequence(name)
         frames = [seq.read(i) for i in range(len(seq))]
         for way in FLOOR_WAYS:
-            seconds[way] += _time_pairs(frames, preset, way)
+            wall, cpu = _time_pairs(frames, preset, way)
+            seconds[way] = (seconds[way][0] + wall, seconds[way][1] + cpu)
         pairs += len(frames) - 1
     return seconds, pairs
 
 
-def whole_run(data: Path, out: Path, preset: str, jobs: int) -> tuple[float, dict[str, float]]:
-    """Wall seconds of a fresh run, and the seconds of each stage summed over its sequences."""
+def whole_run(data: Path, out: Path, preset: str, jobs: int) -> tuple[float, float, dict[str, float]]:
+    """Wall seconds of a fresh run, this process's CPU seconds (all of the run's with one job), and
+    the seconds of each stage summed over its sequences."""
     from vis_annotate.config import resolve_config
     from vis_annotate.run.runner import STATE, run
 
     shutil.rmtree(out, ignore_errors=True)
     cfg = resolve_config("folder", data / "input", out, detections=str(data / "detections.json"), dis_preset=preset)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     summary = run(cfg, jobs=jobs, progress=False)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if summary.failed:
         raise RuntimeError(f"sequences failed: {summary.failed}")
     stages: dict[str, float] = {}
@@ -105,24 +107,28 @@ def whole_run(data: Path, out: Path, preset: str, jobs: int) -> tuple[float, dic
         for stage, s in json.loads(marker.read_text())["seconds"].items():
             stages[stage] = stages.get(stage, 0.0) + s
     shutil.rmtree(out, ignore_errors=True)
-    return wall, stages
+    return wall, cpu, stages
 
 
 def measure(data: Path, work: Path, preset: str, jobs: int) -> dict:
     """One measurement of the version on ``sys.path``: frames per second and ratios."""
     frames = sum(len(list(d.glob("*.png"))) for d in (data / "input").iterdir())
     ways, pairs = flow_alone(data / "input", preset)
-    serial, stages = whole_run(data, work / "out-1", preset, 1)
-    parallel, _ = whole_run(data, work / f"out-{jobs}", preset, jobs)
+    serial, serial_cpu, stages = whole_run(data, work / "out-1", preset, 1)
+    parallel, _, _ = whole_run(data, work / f"out-{jobs}", preset, jobs)
     # Flow alone per frame pair, the fastest way; the run handles one more frame than pairs per sequence.
-    flow_per_frame = min(ways.values()) / pairs
+    best = min(ways, key=lambda way: ways[way][0])
+    flow_per_frame = ways[best][0] / pairs
     return {
         "flow fps": 1 / flow_per_frame,
-        **{f"flow fps ({way})": pairs / s for way, s in ways.items()},
+        **{f"flow fps ({way})": pairs / wall for way, (wall, _) in ways.items()},
         "run fps (1 job)": frames / serial,
         f"run fps ({jobs} jobs)": frames / parallel,
         "run/flow (1 job)": serial / (flow_per_frame * frames),
         f"run/flow ({jobs} jobs)": parallel / (flow_per_frame * frames),
+        # CPU time moves less with other jobs' load than wall time: the run's against the floor's way.
+        "flow CPU ms a pair": ways[best][1] / pairs * 1000,
+        "run CPU ms a frame (1 job)": serial_cpu / frames * 1000,
         "stages": {k: frames / stages[k] if stages.get(k) else float("inf") for k in STAGES},
     }
 
