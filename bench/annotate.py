@@ -148,6 +148,12 @@ def measure_version(root: Path | None, data: Path, work: Path, preset: str, jobs
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+def _ratios(result: dict) -> list[str]:
+    """One measurement's floor and its ratios, as cells of the table of rounds."""
+    ratios = [f"{v:.2f}x" for k, v in result.items() if k.startswith("run/flow")]
+    return [f"{result['flow fps']:.1f}", *ratios]
+
+
 def table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
@@ -187,9 +193,12 @@ def main() -> None:
     )
     for preset in args.presets:
         results: dict[int, list[dict]] = {i: [] for i in range(len(versions))}
-        for _ in range(args.rounds):
+        round_rows = []
+        for k in range(args.rounds):
             for i, root in enumerate(versions):
+                start = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
                 results[i].append(measure_version(root, data, work / f"v{i}", preset, args.jobs))
+                round_rows.append([str(k + 1), names[i], f"{start:.1f}", *_ratios(results[i][-1])])
         keys = [k for k in results[0][0] if k != "stages"]
         rows, stage_rows = [], []
         for i, name in enumerate(names):
@@ -201,6 +210,9 @@ def main() -> None:
         print(table(["version", *keys], rows))
         print(f"\nFrames per second of each stage (serial run, DIS {preset}):")
         print(table(["version", *STAGES], stage_rows))
+        print(f"\nEach round (DIS {preset}; the load average as the version's measurement started):")
+        header = ["round", "version", "load", "flow fps", "run/flow (1 job)", f"run/flow ({args.jobs} jobs)"]
+        print(table(header, round_rows))
     print(f"\nload average at the end {os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else "")
     if args.work is None:
         shutil.rmtree(work, ignore_errors=True)

@@ -9,7 +9,8 @@ __getattr__, __all__ = lazy_face(
     {
         "config": ["FlowConfig", "RAFT_ITERS", "flow_fields"],
         "methods": [
-            "FlowMethod", "DISFlow", "RaftFlow", "DIS_PRESETS", "build_flow", "warp_backward", "flow_targets", "warp_masks",
+            "FlowMethod", "DISFlow", "RaftFlow", "DIS_PRESETS", "build_flow",
+            "warp_backward", "flow_targets", "warp_masks",
         ],  # fmt: skip
         "occlusion": ["OCCLUSION_RULES", "non_occluded"],
     },
