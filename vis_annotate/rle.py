@@ -30,44 +30,10 @@ def _is_int(value) -> bool:
     return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
-# A run of more groups than this could exceed int64 (5 bits a group): such counts (no real mask's)
-# are parsed by the exact, unbounded loop instead.
-_MAX_GROUPS = 12
-
-
 def _compressed_runs(counts: bytes) -> list[int]:
     """The run lengths of COCO's compressed counts: each run a little-endian sequence of 5-bit
     groups stored as ``chr(48 + group)`` (bit 0x20 set: more groups follow; 0x10 of the last group:
-    negative), and every run after the second stored relative to the one two before it.
-
-    Vectorised (a Python loop over the characters cost about 1 ms a mask); counts that numpy's
-    int64 might not hold go to :func:`_compressed_runs_exact`, which gives the same runs.
-    """
-    groups = np.frombuffer(counts, np.uint8).astype(np.int64) - 48
-    if not groups.size:
-        return []
-    bad = (groups < 0) | (groups >= 64)
-    if bad.any():
-        byte = counts[int(np.argmax(bad))]
-        raise ValueError(f"compressed RLE counts hold the character {chr(byte)!r}, outside '0'..'o'")
-    ends = np.flatnonzero((groups & 0x20) == 0)  # the last group of each run
-    if not ends.size or ends[-1] != groups.size - 1:
-        raise ValueError("compressed RLE counts end in the middle of a run")
-    starts = np.concatenate([[0], ends[:-1] + 1])
-    lengths = ends - starts + 1
-    if lengths.max() > _MAX_GROUPS or lengths.size * (1 << (5 * int(lengths.max()))) >= 1 << 62:
-        return _compressed_runs_exact(counts)
-    position = np.arange(groups.size) - np.repeat(starts, lengths)  # of each group within its run
-    values = np.add.reduceat((groups & 0x1F) << (5 * position), starts)
-    values -= np.where(groups[ends] & 0x10, 1 << (5 * lengths), 0)  # negative: the last group's 0x10
-    # values[i] += values[i - 2] for i > 2: a running sum over the odd runs and over the even runs from 2 on.
-    values[1::2] = np.cumsum(values[1::2])
-    values[2::2] = np.cumsum(values[2::2])
-    return values.tolist()
-
-
-def _compressed_runs_exact(counts: bytes) -> list[int]:
-    """:func:`_compressed_runs` one character at a time, in Python's unbounded integers."""
+    negative), and every run after the second stored relative to the one two before it."""
     values: list[int] = []
     value = shift = 0
     for byte in counts:
@@ -89,15 +55,6 @@ def _compressed_runs_exact(counts: bytes) -> list[int]:
     return values
 
 
-def _int_counts(counts: list) -> list[int] | None:
-    """Uncompressed counts as ints, or None where one is not an integer (a bool is not)."""
-    if all(type(c) is int for c in counts):  # the common case, without the isinstance checks
-        return counts
-    if all(_is_int(c) for c in counts):
-        return [int(c) for c in counts]
-    return None
-
-
 def runs(rle: dict) -> tuple[tuple[int, int], list[int]]:
     """The size and the run lengths of a compressed or uncompressed RLE dict, checked.
 
@@ -117,14 +74,13 @@ def runs(rle: dict) -> tuple[tuple[int, int], list[int]]:
             counts = counts.encode("ascii")
         except UnicodeEncodeError:
             raise ValueError("compressed RLE counts must be ASCII characters '0'..'o'") from None
-    values = None
     if isinstance(counts, bytes):
         values = _compressed_runs(counts)
-    elif isinstance(counts, list):
-        values = _int_counts(counts)
-    if values is None:
+    elif isinstance(counts, list) and all(_is_int(c) for c in counts):
+        values = [int(c) for c in counts]
+    else:
         raise ValueError(f"RLE counts must be a string (compressed) or a list of integers, got {str(counts)[:80]}")
-    if values and min(values) < 0:
+    if any(v < 0 for v in values):
         raise ValueError(f"RLE counts hold a negative run ({min(values)})")
     if sum(values) != h * w:
         raise ValueError(f"RLE runs add up to {sum(values)} pixels, but its size {h}x{w} has {h * w}")
