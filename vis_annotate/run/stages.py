@@ -43,8 +43,8 @@ def _per_process(kind: str, cfg: RunConfig, fields: tuple[str, ...], build: Call
     """``build(cfg)``, once per process and value of the ``fields`` it is built from.
 
     Called for every frame a sequence reads: the key is made from the ``fields`` alone (plain
-    values), not from :meth:`RunConfig.to_dict`, whose deep copy of the whole configuration cost
-    about 2.5 ms a call.
+    values), not from :meth:`RunConfig.to_dict`, whose deep copy of the whole configuration was
+    most of the lookup's time (0.07 of 0.08 ms).
     """
     key = [kind, {f: getattr(cfg, f) for f in fields}]
     if "detections" in fields and cfg.segmenter == "coco-json" and Path(cfg.detections).is_file():
