@@ -134,6 +134,29 @@ def test_dis_pair_waits_for_the_backward_flow_when_the_forward_one_fails(monkeyp
     assert backward_done == [True]
 
 
+def _pair_in_child(dis, a, queue) -> None:
+    queue.put(dis.pair(a, a)[1])
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="no fork")
+def test_dis_pair_works_in_a_forked_child_after_use_in_the_parent():
+    import multiprocessing
+
+    dis = DISFlow("fast")
+    a = texture(64, 64)
+    _, bwd = dis.pair(a, a)  # the parent's backward thread exists; a forked child has none
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_pair_in_child, args=(dis, a, queue))
+    child.start()
+    try:
+        np.testing.assert_array_equal(queue.get(timeout=60), bwd)
+    finally:
+        child.join(timeout=10)
+        if child.is_alive():
+            child.kill()
+
+
 def test_dis_pair_survives_pickling_after_use():
     import pickle
 

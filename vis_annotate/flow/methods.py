@@ -15,6 +15,7 @@ Two methods, behind one small interface (:class:`FlowMethod`):
 from __future__ import annotations
 
 import functools
+import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
@@ -97,7 +98,8 @@ class DISFlow:
         self.name = f"dis-{preset}"
         self.preset = preset
         self._dis = cv2.DISOpticalFlow_create(DIS_PRESETS[preset])
-        self._backward: tuple[cv2.DISOpticalFlow, ThreadPoolExecutor] | None = None  # made on the first pair
+        # The second instance, its thread and the process they were made in: made on the first pair.
+        self._backward: tuple[cv2.DISOpticalFlow, ThreadPoolExecutor, int] | None = None
 
     def __getstate__(self) -> dict:
         # cv2 objects and threads cannot be pickled; rebuild in worker processes.
@@ -125,11 +127,12 @@ class DISFlow:
         return [self.pair(a, b) for a, b in zip(firsts, seconds)]
 
     def _backward_stage(self) -> tuple[cv2.DISOpticalFlow, ThreadPoolExecutor]:
-        """The second DIS instance and the thread that runs it, made on first use."""
-        if self._backward is None:
+        """The second DIS instance and the thread that runs it, made on first use and again in a
+        forked child (which inherits the executor but not its thread: a submit would wait forever)."""
+        if self._backward is None or self._backward[2] != os.getpid():
             pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vis-annotate-dis-backward")
-            self._backward = (cv2.DISOpticalFlow_create(DIS_PRESETS[self.preset]), pool)
-        return self._backward
+            self._backward = (cv2.DISOpticalFlow_create(DIS_PRESETS[self.preset]), pool, os.getpid())
+        return self._backward[:2]
 
 
 def _dis_calc(dis: cv2.DISOpticalFlow, g1: np.ndarray, g2: np.ndarray) -> np.ndarray:
