@@ -1,9 +1,10 @@
 """Throughput of `vis-annotate run` at 832x256 with imported detections and DIS flow.
 
 For each DIS preset asked for, one measurement times DIS flow alone (forward + backward on frames
-already in memory: the floor), the whole run serially and the whole run with --jobs, and reports
-frames per second, the ratio of the whole run's time to flow alone, and each stage's frames per
-second (from the serial run's per-stage timers; stages on other threads overlap).
+already in memory, each of the ways in FLOOR_WAYS; the floor is the fastest), the whole run
+serially and the whole run with --jobs, and reports frames per second, the ratio of the whole
+run's time to the floor, and each stage's frames per second (from the serial run's per-stage
+timers; stages on other threads overlap).
 
 With --baseline DIR (a checkout of another version, e.g. `git worktree add /tmp/base main`), the
 same measurement runs on that version too, in a subprocess importing its code, alternating with
@@ -26,41 +27,79 @@ import subprocess
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 HERE = Path(__file__).resolve()
 STAGES = ("read", "segment", "flow", "occlusion", "track", "write")
 
 
-def flow_alone(input_dir: Path, preset: str) -> tuple[float, int]:
-    """Seconds DIS takes for every frame pair of the input (frames decoded beforehand)."""
-    from vis_annotate.flow import DISFlow
+#: The ways DIS alone is timed; the floor is the fastest on the machine at hand, whichever way the
+#: run computes its flows, so that the ratio cannot be lowered by slowing the floor down.
+FLOOR_WAYS = {
+    "pool": "one DIS on OpenCV's thread pool, forward then backward",
+    "one thread": "one DIS on one OpenCV thread, forward then backward",
+    "fwd+bwd at once": "two DIS on one OpenCV thread each, forward and backward at once",
+}
+
+
+def _time_pairs(frames: list, preset: str, way: str) -> tuple[float, float]:
+    """Wall and CPU seconds DIS takes for the pairs of ``frames`` (RGB, decoded beforehand) run
+    ``way`` (a key of :data:`FLOOR_WAYS`), grey conversion included, as the run does it."""
+    import cv2
+
+    from vis_annotate.flow import DIS_PRESETS
+
+    default = cv2.getNumThreads()
+    cv2.setNumThreads(default if way == "pool" else 1)
+    forward, backward = (cv2.DISOpticalFlow_create(DIS_PRESETS[preset]) for _ in range(2))
+    pool = ThreadPoolExecutor(max_workers=1)
+    try:
+        t0, c0 = time.perf_counter(), time.process_time()
+        for a, b in zip(frames, frames[1:]):
+            g1, g2 = (cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in (a, b))
+            if way == "fwd+bwd at once":
+                back = pool.submit(backward.calc, g2, g1, None)
+                forward.calc(g1, g2, None)
+                back.result()
+            else:
+                forward.calc(g1, g2, None)
+                forward.calc(g2, g1, None)
+        return time.perf_counter() - t0, time.process_time() - c0
+    finally:
+        pool.shutdown()
+        cv2.setNumThreads(default)
+
+
+def flow_alone(input_dir: Path, preset: str) -> tuple[dict[str, tuple[float, float]], int]:
+    """Wall and CPU seconds DIS takes for every frame pair of the input (frames decoded
+    beforehand), each way of :data:`FLOOR_WAYS`, and the number of pairs. Written with OpenCV
+    directly, so that every version measured gets the same floor."""
     from vis_annotate.sources import FolderSource
 
-    dis = DISFlow(preset)
     source = FolderSource(input_dir)
-    seconds, pairs = 0.0, 0
+    seconds, pairs = dict.fromkeys(FLOOR_WAYS, (0.0, 0.0)), 0
     for name in source.names():
         seq = source.sequence(name)
         frames = [seq.read(i) for i in range(len(seq))]
-        t0 = time.perf_counter()
-        for a, b in zip(frames, frames[1:]):
-            dis.pair(a, b)
-        seconds += time.perf_counter() - t0
+        for way in FLOOR_WAYS:
+            wall, cpu = _time_pairs(frames, preset, way)
+            seconds[way] = (seconds[way][0] + wall, seconds[way][1] + cpu)
         pairs += len(frames) - 1
     return seconds, pairs
 
 
-def whole_run(data: Path, out: Path, preset: str, jobs: int) -> tuple[float, dict[str, float]]:
-    """Wall seconds of a fresh run, and the seconds of each stage summed over its sequences."""
+def whole_run(data: Path, out: Path, preset: str, jobs: int) -> tuple[float, float, dict[str, float]]:
+    """Wall seconds of a fresh run, this process's CPU seconds (all of the run's with one job), and
+    the seconds of each stage summed over its sequences."""
     from vis_annotate.config import resolve_config
     from vis_annotate.run.runner import STATE, run
 
     shutil.rmtree(out, ignore_errors=True)
     cfg = resolve_config("folder", data / "input", out, detections=str(data / "detections.json"), dis_preset=preset)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     summary = run(cfg, jobs=jobs, progress=False)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     if summary.failed:
         raise RuntimeError(f"sequences failed: {summary.failed}")
     stages: dict[str, float] = {}
@@ -68,23 +107,28 @@ def whole_run(data: Path, out: Path, preset: str, jobs: int) -> tuple[float, dic
         for stage, s in json.loads(marker.read_text())["seconds"].items():
             stages[stage] = stages.get(stage, 0.0) + s
     shutil.rmtree(out, ignore_errors=True)
-    return wall, stages
+    return wall, cpu, stages
 
 
 def measure(data: Path, work: Path, preset: str, jobs: int) -> dict:
     """One measurement of the version on ``sys.path``: frames per second and ratios."""
     frames = sum(len(list(d.glob("*.png"))) for d in (data / "input").iterdir())
-    flow_s, pairs = flow_alone(data / "input", preset)
-    serial, stages = whole_run(data, work / "out-1", preset, 1)
-    parallel, _ = whole_run(data, work / f"out-{jobs}", preset, jobs)
-    # Flow alone per frame pair; the run handles one more frame than pairs per sequence.
-    flow_per_frame = flow_s / pairs
+    ways, pairs = flow_alone(data / "input", preset)
+    serial, serial_cpu, stages = whole_run(data, work / "out-1", preset, 1)
+    parallel, _, _ = whole_run(data, work / f"out-{jobs}", preset, jobs)
+    # Flow alone per frame pair, the fastest way; the run handles one more frame than pairs per sequence.
+    best = min(ways, key=lambda way: ways[way][0])
+    flow_per_frame = ways[best][0] / pairs
     return {
         "flow fps": 1 / flow_per_frame,
+        **{f"flow fps ({way})": pairs / wall for way, (wall, _) in ways.items()},
         "run fps (1 job)": frames / serial,
         f"run fps ({jobs} jobs)": frames / parallel,
         "run/flow (1 job)": serial / (flow_per_frame * frames),
         f"run/flow ({jobs} jobs)": parallel / (flow_per_frame * frames),
+        # CPU time moves less with other jobs' load than wall time: the run's against the floor's way.
+        "flow CPU ms a pair": ways[best][1] / pairs * 1000,
+        "run CPU ms a frame (1 job)": serial_cpu / frames * 1000,
         "stages": {k: frames / stages[k] if stages.get(k) else float("inf") for k in STAGES},
     }
 
@@ -102,6 +146,12 @@ def measure_version(root: Path | None, data: Path, work: Path, preset: str, jobs
     if done.returncode:
         raise RuntimeError(f"measuring {root or 'this checkout'} failed:\n{done.stderr[-2000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _ratios(result: dict) -> list[str]:
+    """One measurement's floor and its ratios, as cells of the table of rounds."""
+    ratios = [f"{v:.2f}x" for k, v in result.items() if k.startswith("run/flow")]
+    return [f"{result['flow fps']:.1f}", *ratios]
 
 
 def table(header: list[str], rows: list[list[str]]) -> str:
@@ -143,9 +193,12 @@ def main() -> None:
     )
     for preset in args.presets:
         results: dict[int, list[dict]] = {i: [] for i in range(len(versions))}
-        for _ in range(args.rounds):
+        round_rows = []
+        for k in range(args.rounds):
             for i, root in enumerate(versions):
+                start = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
                 results[i].append(measure_version(root, data, work / f"v{i}", preset, args.jobs))
+                round_rows.append([str(k + 1), names[i], f"{start:.1f}", *_ratios(results[i][-1])])
         keys = [k for k in results[0][0] if k != "stages"]
         rows, stage_rows = [], []
         for i, name in enumerate(names):
@@ -157,6 +210,9 @@ def main() -> None:
         print(table(["version", *keys], rows))
         print(f"\nFrames per second of each stage (serial run, DIS {preset}):")
         print(table(["version", *STAGES], stage_rows))
+        print(f"\nEach round (DIS {preset}; the load average as the version's measurement started):")
+        header = ["round", "version", "load", "flow fps", "run/flow (1 job)", f"run/flow ({args.jobs} jobs)"]
+        print(table(header, round_rows))
     print(f"\nload average at the end {os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else "")
     if args.work is None:
         shutil.rmtree(work, ignore_errors=True)

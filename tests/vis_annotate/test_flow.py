@@ -95,6 +95,106 @@ def test_dis_flow_survives_pickling():
     assert dis(a, a).shape == (64, 64, 2)
 
 
+@pytest.mark.parametrize("threads", [1, None])
+def test_dis_pair_on_two_threads_gives_the_flows_of_one_instance_in_turn(threads):
+    """The backward flow on its own thread and DIS instance is the flow one instance gives
+    after the forward one, on one OpenCV thread (as a run has it) and on OpenCV's pool."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(threads if threads is not None else before)
+    try:
+        frames = [texture(96, 160, seed) for seed in range(4)]
+        dis, reference = DISFlow("medium"), cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+        for a, b in zip(frames, frames[1:]):
+            g1, g2 = (cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in (a, b))
+            fwd, bwd = dis.pair(a, b)
+            np.testing.assert_array_equal(fwd, reference.calc(g1, g2, None))
+            np.testing.assert_array_equal(bwd, reference.calc(g2, g1, None))
+            assert fwd.flags.c_contiguous and bwd.flags.c_contiguous
+    finally:
+        cv2.setNumThreads(before)
+
+
+def test_dis_pair_waits_for_the_backward_flow_when_the_forward_one_fails(monkeypatch):
+    from vis_annotate.flow import methods
+
+    dis = DISFlow("fast")
+    a = texture(64, 64)
+    dis.pair(a, a)  # the backward thread exists
+    backward_done = []
+
+    def calc(d, g1, g2):
+        if d is dis._dis:
+            raise cv2.error("forward failed")
+        backward_done.append(True)
+        return np.zeros((*g1.shape, 2), np.float32)
+
+    monkeypatch.setattr(methods, "_dis_calc", calc)
+    with pytest.raises(cv2.error, match="forward failed"):
+        dis.pair(a, a)
+    assert backward_done == [True]
+
+
+def _pair_in_child(dis, a, queue) -> None:
+    queue.put(dis.pair(a, a)[1])
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="no fork")
+def test_dis_pair_works_in_a_forked_child_after_use_in_the_parent():
+    import multiprocessing
+
+    dis = DISFlow("fast")
+    a = texture(64, 64)
+    _, bwd = dis.pair(a, a)  # the parent's backward thread exists; a forked child has none
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_pair_in_child, args=(dis, a, queue))
+    child.start()
+    try:
+        np.testing.assert_array_equal(queue.get(timeout=60), bwd)
+    finally:
+        child.join(timeout=10)
+        if child.is_alive():
+            child.kill()
+
+
+def test_dis_pair_survives_pickling_after_use():
+    import pickle
+
+    dis = DISFlow("fast")
+    a = texture(64, 64)
+    fwd, bwd = dis.pair(a, a)
+    again = pickle.loads(pickle.dumps(dis))
+    np.testing.assert_array_equal(again.pair(a, a)[1], bwd)
+
+
+def _non_occluded_before(flow, flow_back, rule):
+    """The check as written before 2026-12-24 (warp, then every term a temporary of its own)."""
+    h, w = flow.shape[:2]
+    b_w = warp_backward(flow_back, flow)
+    xs = np.arange(w, dtype=np.float32)[None, :] + flow[..., 0]
+    ys = np.arange(h, dtype=np.float32)[:, None] + flow[..., 1]
+    inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
+    s = flow + b_w
+    diff_sq = s[..., 0] ** 2 + s[..., 1] ** 2
+    f_sq = flow[..., 0] ** 2 + flow[..., 1] ** 2
+    if rule == "instadm":
+        return (diff_sq < np.maximum(0.0025 * f_sq, 9.0)) & inside
+    return (diff_sq <= 0.01 * (f_sq + b_w[..., 0] ** 2 + b_w[..., 1] ** 2) + 0.5) & inside
+
+
+@pytest.mark.parametrize("rule", ["instadm", "unflow"])
+@pytest.mark.parametrize("seed", range(3))
+def test_occlusion_gives_the_masks_it_gave_before_its_rewrite(rule, seed):
+    rng = np.random.default_rng(seed)
+    f = cv2.GaussianBlur((rng.normal(size=(64, 96, 2)) * 6).astype(np.float32), (0, 0), 3)
+    b = -f + rng.normal(scale=[0.5, 2, 4][seed], size=f.shape).astype(np.float32)
+    keep = b.copy()
+    valid = non_occluded(f, b, rule)
+    np.testing.assert_array_equal(valid, _non_occluded_before(f, b, rule))
+    assert 0 < valid.mean() < 1 or seed == 0
+    np.testing.assert_array_equal(b, keep)  # the flows are left as they were
+
+
 def test_warp_backward_samples_at_x_plus_flow():
     img = np.arange(20 * 30, dtype=np.float32).reshape(20, 30)
     flow = np.zeros((20, 30, 2), np.float32)
