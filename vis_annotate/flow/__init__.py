@@ -10,7 +10,7 @@ __getattr__, __all__ = lazy_face(
         "config": ["FlowConfig", "RAFT_ITERS", "flow_fields"],
         "methods": [
             "FlowMethod", "DISFlow", "RaftFlow", "DIS_PRESETS", "build_flow",
-            "warp_backward", "flow_targets", "warp_masks",
+            "warp_backward", "flow_targets", "sample_at", "warp_masks",
         ],  # fmt: skip
         "occlusion": ["OCCLUSION_RULES", "non_occluded"],
     },

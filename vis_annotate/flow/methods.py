@@ -38,6 +38,7 @@ __all__ = [
     "build_flow",
     "warp_backward",
     "flow_targets",
+    "sample_at",
     "warp_masks",
 ]
 
@@ -277,7 +278,14 @@ def warp_backward(image: np.ndarray, flow: np.ndarray, *, interpolation: int = c
     Returns:
         Same shape as ``image``; pixels that sample outside the image are 0.
     """
-    xs, ys = flow_targets(flow)
+    return sample_at(image, *flow_targets(flow), interpolation=interpolation)
+
+
+def sample_at(
+    image: np.ndarray, xs: np.ndarray, ys: np.ndarray, *, interpolation: int = cv2.INTER_LINEAR
+) -> np.ndarray:
+    """Sample ``image`` at positions ``(xs, ys)`` (``[H, W]`` float32 each, e.g. :func:`flow_targets`);
+    positions outside the image give 0. :func:`warp_backward` is this at the flow's targets."""
     return cv2.remap(image, xs, ys, interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 

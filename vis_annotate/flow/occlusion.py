@@ -17,10 +17,9 @@ Pixels whose ``x + f(x)`` leaves the image are occluded under both rules.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
-from vis_annotate.flow.methods import flow_targets
+from vis_annotate.flow.methods import flow_targets, sample_at
 
 __all__ = ["OCCLUSION_RULES", "non_occluded"]
 
@@ -57,7 +56,7 @@ def non_occluded(
         raise ValueError(f"expected two [H, W, 2] flows, got {flow.shape} and {flow_back.shape}")
     h, w = flow.shape[:2]
     xs, ys = flow_targets(flow)  # where each pixel lands: the remap's positions and the inside test's
-    b_w = cv2.remap(flow_back, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    b_w = sample_at(flow_back, xs, ys)
     inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
     f_sq = _squared_norm(flow)
     if rule == "instadm":
