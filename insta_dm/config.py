@@ -162,6 +162,8 @@ class TrainConfig:
         objective = self.objective
         if not (isinstance(objective.upscale, int) and objective.upscale >= 1):
             raise UserError(f"--upscale must be an integer >= 1, got {objective.upscale!r}")
+        if objective.scales != 1 and self.arch != "resnet18":
+            raise UserError(f"--scales {objective.scales}: multi-scale training needs --arch resnet18")
         for name in WEIGHT_HELP:
             value = getattr(objective.weights, name)
             if not math.isfinite(value):
@@ -190,7 +192,13 @@ def build_model(cfg: TrainConfig) -> InstaDM:
     from insta_dm.models import build_depth_net, build_pose_net
 
     pretrained, _ = resolve_init(cfg.pretrained, cfg.arch)
-    depth_net = build_depth_net(arch=cfg.arch, pretrained=pretrained, min_depth=cfg.min_depth, max_depth=cfg.max_depth)
+    depth_net = build_depth_net(
+        arch=cfg.arch,
+        pretrained=pretrained,
+        min_depth=cfg.min_depth,
+        max_depth=cfg.max_depth,
+        scales=cfg.objective.scales,
+    )
     return InstaDM(depth_net, build_pose_net(), build_pose_net(), cfg.objective)
 
 
@@ -248,6 +256,8 @@ OBJECTIVE_HELP = {
     "forward_mask": "the authors' forward-warp validity mask (pixels no source pixel reaches are left out)",
     "min_reprojection": "monodepth2's per-pixel minimum: a target pixel counts only from the neighbour that "
     "reconstructs it better",
+    "scales": "DepthNet scales the loss is computed at: 1 (the paper) to 4 (monodepth2's multi-scale, "
+    "coarser disparities upsampled to full size; ResNet-18 only)",
 }
 #: Objective fields offered under another option name than their own (``--objective paper|authors``).
 OPTION_NAMES = {"balance": "objective"}

@@ -100,12 +100,39 @@ def _views(batch: dict[str, Tensor], instances: bool) -> dict[str, Tensor]:
     }
 
 
+@dataclass
+class _ObjectMotions:
+    """The instances Obj-PoseNet moved: ``owner [C]`` (view), ``slot [C]`` (mask slot) and ``T_d_fw
+    [C, 4, 4]``, each instance's motion from its ego-compensated view to the destination."""
+
+    owner: Tensor
+    slot: Tensor
+    T_d_fw: Tensor
+
+    @staticmethod
+    def none(like: Tensor) -> _ObjectMotions:
+        empty = torch.zeros(0, dtype=torch.long, device=like.device)
+        return _ObjectMotions(empty, empty, like.new_zeros(0, 4, 4))
+
+
+@dataclass
+class _Scored:
+    """One scale's unweighted ``terms`` (:data:`TERMS`), its composed ``view``, the loss ``mask``
+    ``[V, 1, H, W]`` and the object ``motions`` it used."""
+
+    terms: dict[str, Tensor]
+    view: Synthesis
+    mask: Tensor
+    motions: _ObjectMotions
+
+
 class InstaDM(nn.Module):
     """DepthNet, Ego-PoseNet, Obj-PoseNet and the height prior ``p_h``, with the paper's loss.
 
     Args:
         depth_net: maps ``[B, 3, H, W]`` images in [0, 1] to disparity; must have
-            ``depth(image) -> [B, 1, H, W]`` (positive depth).
+            ``depth(image) -> [B, 1, H, W]`` (positive depth), and for ``config.scales`` > 1 as many
+            ``scales`` and ``depths(image)``, one such map a scale (:class:`insta_dm.models.DepthNet`).
         ego_pose_net: ``(first, second) -> [B, 6]``, the 6-vector of ``T_second_first``.
         obj_pose_net: the same interface, for objects (separate weights).
         config: how the loss is computed.
@@ -118,6 +145,11 @@ class InstaDM(nn.Module):
                 raise TypeError(f"{name}: expected an nn.Module, got {type(net).__name__}")
         if not callable(getattr(depth_net, "depth", None)):
             raise TypeError("depth_net: expected a module with a depth(image) method")
+        if config.scales > 1 and getattr(depth_net, "scales", 1) != config.scales:
+            raise ValueError(
+                f"depth_net: the objective scores {config.scales} scales but the network has "
+                f"{getattr(depth_net, 'scales', 1)} (build it with scales={config.scales})"
+            )
         self.depth_net = depth_net
         self.ego_pose_net = ego_pose_net
         self.obj_pose_net = obj_pose_net
@@ -140,25 +172,71 @@ class InstaDM(nn.Module):
         cfg = self.config
         v = _views(batch, cfg.instances)
         B = batch["tgt"].shape[0]
-        n_views = 4 * B
         with torch.autocast("cuda", enabled=autocast):
             frames = torch.cat([batch["tgt"], batch["refs"][:, 0], batch["refs"][:, 1]])
-            depth = self.depth_net.depth(frames).float()  # [3B, 1, H, W]
+            depths = self._depths(frames)  # each [3B, 1, H, W]
             bg = background_mask(v["src_masks"], v["dst_masks"])
             # One Ego-PoseNet call per directed view gives both of the paper's P_{s->d} and P_{d->s}: the
             # motion and its exact inverse, so the forward and the inverse warps of a view agree.
             T_d_s = pose_vec_to_mat(self.ego_pose_net(v["src"] * bg, v["dst"] * bg).float())
         T_s_d = invert_pose(T_d_s)
+
+        # Every scale is scored with the motions the finest scale's Obj-PoseNet call gave.
+        motions: _ObjectMotions | None = None
+        per_scale = []
+        for depth in depths:
+            scored = self._score(v, frames, depth, bg, T_d_s, T_s_d, motions, autocast)
+            motions = scored.motions if motions is None else motions
+            per_scale.append(scored)
+        terms = {name: sum(s.terms[name] for s in per_scale) / len(per_scale) for name in TERMS}
+        loss = sum(getattr(cfg.weights, name) * terms[name] for name in TERMS)
+        finest = per_scale[0]
+        diagnostics = {
+            "valid_fraction": finest.mask.mean(),
+            "instances": torch.as_tensor(float(finest.motions.owner.numel()) / (4 * B)),
+            "height_prior": self.height_prior,
+        }
+        visuals = {
+            "depth": depths[0][:B],
+            "synthesized": finest.view.image[:B],
+            "valid": finest.mask[:B],
+            "masks": batch["tgt_masks"][:, 0],
+        }
+        return StepOutput(
+            loss=loss,
+            terms={k: t.detach() for k, t in {**terms, **diagnostics}.items()},
+            visuals={k: t.detach() for k, t in visuals.items()},
+        )
+
+    def _depths(self, frames: Tensor) -> list[Tensor]:
+        """``[3B, 1, H, W]`` float32 depth of the frames at each scale the loss uses, finest first."""
+        if self.config.scales == 1:
+            return [self.depth_net.depth(frames).float()]
+        return [d.float() for d in self.depth_net.depths(frames)]
+
+    def _score(
+        self,
+        v: dict[str, Tensor],
+        frames: Tensor,
+        depth: Tensor,
+        bg: Tensor,
+        T_d_s: Tensor,
+        T_s_d: Tensor,
+        motions: _ObjectMotions | None,
+        autocast: bool,
+    ) -> _Scored:
+        """The unweighted terms at one scale: the views synthesised with ``depth [3B, 1, H, W]`` and
+        the ego-motions, and the object motions given (or estimated here when ``motions`` is None)."""
+        cfg = self.config
         src_depth, dst_depth = depth[v["src_index"]], depth[v["dst_index"]]
         need_fw = cfg.forward_mask or (cfg.instances and cfg.object_warp == "forward")
         fw = forward_project(v["src"], v["src_masks"], src_depth, T_d_s, v["K"], upscale=cfg.upscale) if need_fw else None
 
         background = synthesize_background(v["src"], src_depth, dst_depth, T_s_d, v["K"], bg)
-        instances, owner, translation = self._instances(v, src_depth, dst_depth, T_d_s, T_s_d, fw, autocast)
+        instances, motions, translation = self._instances(v, src_depth, dst_depth, T_d_s, T_s_d, fw, motions, autocast)
         view = compose(background, instances)
         mask = self._loss_mask(view, v, fw)
 
-        w = cfg.weights
         authors = cfg.balance == "authors"
         error = photometric_error(v["dst"], view.image, gamma=cfg.gamma, valid=view.mask, halve_ssim=authors)
         if cfg.min_reprojection:
@@ -177,23 +255,7 @@ class InstaDM(nn.Module):
         if cfg.instances and v["dst_masks"].shape[1]:
             fy = v["K"][:, 1, 1]
             terms["height"] = height_prior_loss(dst_depth, v["dst_masks"], fy, self.height_prior)
-        loss = sum(getattr(w, name) * terms[name] for name in TERMS)
-        diagnostics = {
-            "valid_fraction": mask.mean(),
-            "instances": torch.as_tensor(float(owner.numel()) / n_views),
-            "height_prior": self.height_prior,
-        }
-        visuals = {
-            "depth": depth[:B],
-            "synthesized": view.image[:B],
-            "valid": mask[:B],
-            "masks": batch["tgt_masks"][:, 0],
-        }
-        return StepOutput(
-            loss=loss,
-            terms={k: t.detach() for k, t in {**terms, **diagnostics}.items()},
-            visuals={k: t.detach() for k, t in visuals.items()},
-        )
+        return _Scored(terms, view, mask, motions)
 
     def _loss_mask(self, view: Synthesis, v: dict[str, Tensor], fw: ForwardProjection | None) -> Tensor:
         """``[V, 1, H, W]`` the pixels the photometric and geometric terms count: the composed view's
@@ -216,18 +278,18 @@ class InstaDM(nn.Module):
         T_d_s: Tensor,
         T_s_d: Tensor,
         fw: ForwardProjection | None,
+        motions: _ObjectMotions | None,
         autocast: bool,
-    ) -> tuple[InstancePixels, Tensor, Tensor]:
-        """Obj-PoseNet on every instance present in a view, the instances' synthesis and ``L_t``.
+    ) -> tuple[InstancePixels, _ObjectMotions, Tensor]:
+        """The instances' synthesis and ``L_t``, with Obj-PoseNet run on every instance present in a
+        view unless ``motions`` (another scale's) are given.
 
-        Returns ``(instances, owner [C] view of each instance, L_t [])``.
+        Returns ``(instances, motions, L_t [])``.
         """
         cfg = self.config
         n_views, N = v["dst_masks"].shape[:2]
-        none = torch.zeros(0, dtype=torch.long, device=src_depth.device)
-        empty = (InstancePixels.none(src_depth), none, src_depth.new_zeros(()))
         if not cfg.instances or N == 0:
-            return empty
+            return InstancePixels.none(src_depth), _ObjectMotions.none(src_depth), src_depth.new_zeros(())
         K = v["K"]
         in_dst = v["dst_masks"].amax((2, 3)) > 0  # [V, N]
         if cfg.object_warp == "forward":
@@ -235,41 +297,44 @@ class InstaDM(nn.Module):
             # geometry) and the destination's instance; the intermediate view is then inverse-warped
             # with the destination depth and the object's motion.
             assert fw is not None
-            owner, slot = (in_dst & (fw.masks.amax((2, 3)) > 0)).nonzero(as_tuple=True)
+            if motions is None:
+                owner, slot = (in_dst & (fw.masks.amax((2, 3)) > 0)).nonzero(as_tuple=True)
+                motions = self._object_motions(fw.image[owner] * fw.masks[owner, slot, None], v, owner, slot, autocast)
+            owner, slot = motions.owner, motions.slot
             if owner.numel() == 0:
-                return empty
-            fw_mask = fw.masks[owner, slot, None]  # [C, 1, H, W]
-            T_d_fw = self._object_motion(fw.image[owner] * fw_mask, v, owner, slot, autocast)
+                return InstancePixels.none(src_depth), motions, src_depth.new_zeros(())
             instances = synthesize_instances(
                 source=fw.image,
                 source_depth=fw.depth,
                 dst_depth=dst_depth,
                 K=K,
                 owner=owner,
-                T_motion=invert_pose(T_d_fw),
-                source_masks=fw_mask,
+                T_motion=invert_pose(motions.T_d_fw),
+                source_masks=fw.masks[owner, slot, None],
             )
         else:
             # The ablation's inverse warping: the source inverse-warped by ego-motion on the
             # destination's instance, and the object sampled from the source with both motions,
             # where the destination's mask says (not where a warp puts it).
-            owner, slot = (in_dst & (v["src_masks"].amax((2, 3)) > 0)).nonzero(as_tuple=True)
+            dst_masks = v["dst_masks"]
+            if motions is None:
+                owner, slot = (in_dst & (v["src_masks"].amax((2, 3)) > 0)).nonzero(as_tuple=True)
+                moved = inverse_warp(v["src"][owner], dst_depth[owner], T_s_d[owner], K[owner])[0]
+                motions = self._object_motions(moved * dst_masks[owner, slot, None], v, owner, slot, autocast)
+            owner, slot = motions.owner, motions.slot
             if owner.numel() == 0:
-                return empty
-            dst_mask = v["dst_masks"][owner, slot, None]
-            moved = inverse_warp(v["src"][owner], dst_depth[owner], T_s_d[owner], K[owner])[0] * dst_mask
-            T_d_fw = self._object_motion(moved, v, owner, slot, autocast)
+                return InstancePixels.none(src_depth), motions, src_depth.new_zeros(())
             instances = synthesize_instances(
                 source=v["src"],
                 source_depth=src_depth,
                 dst_depth=dst_depth,
                 K=K,
                 owner=owner,
-                T_motion=compose_poses(T_s_d[owner], invert_pose(T_d_fw)),
+                T_motion=compose_poses(T_s_d[owner], invert_pose(motions.T_d_fw)),
                 # Only where the object's motion lands on the object in the source: the rest of its
                 # destination mask (what the source did not see of it) is a hole, not another surface.
                 source_masks=v["src_masks"][owner, slot, None],
-                dst_masks=dst_mask,
+                dst_masks=dst_masks[owner, slot, None],
             )
 
         # Per view and slot (cheap reductions), then the present instances.
@@ -278,19 +343,21 @@ class InstaDM(nn.Module):
         # the predicted motion gives them (their centroid at the source's time, moved), not with the
         # pose's translation column, which a rotation about a point ahead makes large for no motion.
         centroid, _ = moved_source_centroid(src_depth, v["src_masks"], T_d_s, K)
-        displacement = object_displacement(T_d_fw, centroid[owner, slot])
+        displacement = object_displacement(motions.T_d_fw, centroid[owner, slot])
         # L_t: summed over the instances of a view, averaged over views.
         per_instance = translation_prior_loss(displacement, prior[owner, slot], known[owner, slot])
-        return instances, owner, per_instance.sum() / n_views
+        return instances, motions, per_instance.sum() / n_views
 
-    def _object_motion(
+    def _object_motions(
         self, moved: Tensor, v: dict[str, Tensor], owner: Tensor, slot: Tensor, autocast: bool
-    ) -> Tensor:
-        """``[C, 4, 4]`` ``T_d_fw`` of each instance: Obj-PoseNet on the ego-compensated instance and the
-        destination's instance. As for the ego-motion, its inverse is the other direction's motion."""
+    ) -> _ObjectMotions:
+        """Obj-PoseNet on each ego-compensated instance ``moved [C, 3, H, W]`` and the destination's
+        instance: its ``T_d_fw``. As for the ego-motion, the inverse is the other direction's motion."""
+        if owner.numel() == 0:
+            return _ObjectMotions(owner, slot, moved.new_zeros(0, 4, 4))
         target = v["dst"][owner] * v["dst_masks"][owner, slot, None]
         with torch.autocast("cuda", enabled=autocast):
-            return pose_vec_to_mat(self.obj_pose_net(moved, target).float())
+            return _ObjectMotions(owner, slot, pose_vec_to_mat(self.obj_pose_net(moved, target).float()))
 
 
 def better_source(error: Tensor, mask: Tensor) -> Tensor:

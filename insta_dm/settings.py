@@ -9,13 +9,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["ARCHS", "BALANCES", "OBJECT_WARPS", "TERMS", "LossWeights", "ObjectiveConfig"]
+__all__ = ["ARCHS", "BALANCES", "MAX_SCALES", "OBJECT_WARPS", "TERMS", "LossWeights", "ObjectiveConfig"]
 
 #: DepthNet architectures (:func:`insta_dm.models.build_depth_net`).
 ARCHS = ("resnet18", "dispresnet")
 
 #: How object regions are synthesised: the paper's forward projection, or inverse warping.
 OBJECT_WARPS = ("forward", "inverse")
+
+#: Most scales the loss can be computed at (DepthNet's disparity heads at strides 1 to 8).
+MAX_SCALES = 4
 
 #: The loss terms, in the order the paper lists them.
 TERMS = ("photometric", "geometric", "smoothness", "translation", "height")
@@ -76,6 +79,10 @@ class ObjectiveConfig:
             reconstructs it better (photometric error), so what one neighbour does not see (an
             occlusion, the view's edge) is taken from the other; the neighbours' own views (from
             the target) are kept whole. Neither the paper nor the authors' code does this.
+        scales: how many of DepthNet's scales the loss is computed at: 1 (the paper and the
+            authors' code) or up to 4, monodepth2's multi-scale training: the disparities at strides
+            2, 4 and 8, each upsampled to the input's size, are scored like the finest one with the
+            same motions, and every term is the mean over scales. ResNet-18 DepthNet only.
     """
 
     weights: LossWeights = field(default_factory=LossWeights)
@@ -88,11 +95,14 @@ class ObjectiveConfig:
     auto_mask: bool = False
     forward_mask: bool = True
     min_reprojection: bool = False
+    scales: int = 1
 
     def __post_init__(self) -> None:
         if self.object_warp not in OBJECT_WARPS:
             raise ValueError(f"object_warp: expected one of {OBJECT_WARPS}, got {self.object_warp!r}")
         if self.balance not in BALANCES:
             raise ValueError(f"objective: expected one of {BALANCES}, got {self.balance!r}")
+        if not (isinstance(self.scales, int) and 1 <= self.scales <= MAX_SCALES):
+            raise ValueError(f"scales: expected an integer from 1 to {MAX_SCALES}, got {self.scales!r}")
         if not 0 <= self.gamma <= 1:
             raise ValueError(f"gamma: expected a value in [0, 1], got {self.gamma}")
