@@ -20,7 +20,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from insta_dm.settings import ARCHS, BALANCES, OBJECT_WARPS, LossWeights, ObjectiveConfig
+from insta_dm.settings import ARCHS, BALANCES, OBJECT_HEIGHTS, OBJECT_WARPS, LossWeights, ObjectiveConfig
 from vis_annotate.errors import UserError
 
 if TYPE_CHECKING:
@@ -182,6 +182,8 @@ class TrainConfig:
         # ... and before the Pose-Nets had their own learning rate, with DepthNet's.
         values.setdefault("pose_lr_scale", 1.0)
         objective = dict(values.pop("objective", {}))
+        # ... and before L_h's height was fitted, with the learned p_h.
+        objective.setdefault("object_height", "learned")
         weights = LossWeights(**objective.pop("weights", {}))
         return cls(**values, objective=ObjectiveConfig(weights=weights, **objective))
 
@@ -256,6 +258,8 @@ OBJECTIVE_HELP = {
     "forward_mask": "the authors' forward-warp validity mask (pixels no source pixel reaches are left out)",
     "min_reprojection": "monodepth2's per-pixel minimum: a target pixel counts only from the neighbour that "
     "reconstructs it better",
+    "object_height": "L_h's object height p_h: fitted to each step's depths (the instances agree on one height) "
+    "or the paper's learned parameter",
     "scales": "DepthNet scales the loss is computed at: 1 (the paper) to 4 (monodepth2's multi-scale, "
     "coarser disparities upsampled to full size; ResNet-18 only)",
 }
@@ -271,7 +275,7 @@ WEIGHT_HELP = {
 }
 #: Fields of the objective the command line does not offer: their defaults hold.
 NOT_OFFERED = ("gamma", "height_prior")
-_CHOICES = {"object_warp": OBJECT_WARPS, "balance": BALANCES}
+_CHOICES = {"object_warp": OBJECT_WARPS, "balance": BALANCES, "object_height": OBJECT_HEIGHTS}
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,7 @@ __all__ = [
     "translation_prior",
     "translation_prior_loss",
     "mask_pixel_height",
+    "fitted_height_prior",
     "height_prior_loss",
 ]
 
@@ -299,6 +300,37 @@ def mask_pixel_height(masks: Tensor) -> Tensor:
     top = torch.where(rows, index, torch.full_like(index, float("inf"))).amin(-1)
     bottom = torch.where(rows, index, torch.full_like(index, -1.0)).amax(-1)
     return torch.where(rows.any(-1), bottom - top + 1, torch.zeros_like(top))
+
+
+def fitted_height_prior(depth: Tensor, masks: Tensor, fy: Tensor) -> Tensor | None:
+    """The ``p_h`` that makes :func:`height_prior_loss` of these depths smallest (no gradient).
+
+    Each instance's term is ``(f_y / (h_k mean(D))) |D_k h_k / f_y - p_h|``, so the best ``p_h`` is the
+    median of the heights ``D_k h_k / f_y`` the depths give the instances, weighted by
+    ``f_y / (h_k mean(D))``: where a learned ``p_h`` would settle if it kept up with the depth's scale.
+
+    Args:
+        depth: ``[B, 1, H, W]`` predicted depth.
+        masks: ``[B, N, H, W]`` binary instance masks (empty slots are ignored).
+        fy: ``[B]`` vertical focal length in pixels.
+
+    Returns:
+        ``[]`` the fitted height in the depth's unit, or None without instances.
+    """
+    dims = check_shape(depth, "B 1 H W", "depth")
+    check_shape(masks, "B N H W", "masks", dims)
+    with torch.no_grad():
+        area = masks.sum((2, 3))  # [B, N]
+        present = area > 0
+        if not present.any():
+            return None
+        h = mask_pixel_height(masks).clamp(min=1)
+        object_depth = (masks * depth).sum((2, 3)) / area.clamp(min=1)
+        heights = (object_depth * h / fy[:, None])[present]
+        weights = (fy[:, None] / (h * depth.mean((1, 2, 3)).clamp(min=_EPS)[:, None]))[present]
+        order = heights.argsort()
+        cumulative = weights[order].cumsum(0)
+        return heights[order][torch.searchsorted(cumulative, cumulative[-1] / 2)]
 
 
 def height_prior_loss(depth: Tensor, masks: Tensor, fy: Tensor, height_prior: Tensor) -> Tensor:

@@ -17,6 +17,7 @@ from torch import Tensor, nn
 from insta_dm.geometry import compose_poses, inverse_warp, invert_pose, pose_vec_to_mat
 from insta_dm.losses import (
     edge_aware_smoothness,
+    fitted_height_prior,
     height_prior_loss,
     masked_mean,
     moved_source_centroid,
@@ -118,12 +119,13 @@ class _ObjectMotions:
 @dataclass
 class _Scored:
     """One scale's unweighted ``terms`` (:data:`TERMS`), its composed ``view``, the loss ``mask``
-    ``[V, 1, H, W]`` and the object ``motions`` it used."""
+    ``[V, 1, H, W]``, the object ``motions`` and the ``height_prior`` ``p_h`` it used."""
 
     terms: dict[str, Tensor]
     view: Synthesis
     mask: Tensor
     motions: _ObjectMotions
+    height_prior: Tensor
 
 
 class InstaDM(nn.Module):
@@ -194,7 +196,7 @@ class InstaDM(nn.Module):
         diagnostics = {
             "valid_fraction": finest.mask.mean(),
             "instances": torch.as_tensor(float(finest.motions.owner.numel()) / (4 * B)),
-            "height_prior": self.height_prior,
+            "height_prior": finest.height_prior,
         }
         visuals = {
             "depth": depths[0][:B],
@@ -252,10 +254,14 @@ class InstaDM(nn.Module):
             "translation": translation,
             "height": depth.new_zeros(()),
         }
+        height = self.height_prior
         if cfg.instances and v["dst_masks"].shape[1]:
             fy = v["K"][:, 1, 1]
-            terms["height"] = height_prior_loss(dst_depth, v["dst_masks"], fy, self.height_prior)
-        return _Scored(terms, view, mask, motions)
+            if cfg.object_height == "fitted":
+                height = fitted_height_prior(dst_depth, v["dst_masks"], fy)
+            if height is not None:
+                terms["height"] = height_prior_loss(dst_depth, v["dst_masks"], fy, height)
+        return _Scored(terms, view, mask, motions, self.height_prior if height is None else height)
 
     def _loss_mask(self, view: Synthesis, v: dict[str, Tensor], fw: ForwardProjection | None) -> Tensor:
         """``[V, 1, H, W]`` the pixels the photometric and geometric terms count: the composed view's

@@ -9,13 +9,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["ARCHS", "BALANCES", "MAX_SCALES", "OBJECT_WARPS", "TERMS", "LossWeights", "ObjectiveConfig"]
+__all__ = ["ARCHS", "BALANCES", "MAX_SCALES", "OBJECT_HEIGHTS", "OBJECT_WARPS", "TERMS", "LossWeights", "ObjectiveConfig"]
 
 #: DepthNet architectures (:func:`insta_dm.models.build_depth_net`).
 ARCHS = ("resnet18", "dispresnet")
 
 #: How object regions are synthesised: the paper's forward projection, or inverse warping.
 OBJECT_WARPS = ("forward", "inverse")
+
+#: Where the height prior ``p_h`` of ``L_h`` comes from (:class:`ObjectiveConfig`).
+OBJECT_HEIGHTS = ("fitted", "learned")
 
 #: Most scales the loss can be computed at (DepthNet's disparity heads at strides 1 to 8).
 MAX_SCALES = 4
@@ -57,7 +60,16 @@ class ObjectiveConfig:
             and object motion chained: the ablation's "inverse" row).
         upscale: forward projection's depth pre-upsampling factor alpha.
         gamma: SSIM share of the photometric error.
-        height_prior: initial ``p_h`` in the network's depth unit (0.02, the official code's).
+        height_prior: initial ``p_h`` in the network's depth unit (0.02, the official code's), for
+            ``object_height="learned"``.
+        object_height: where ``L_h``'s one object height ``p_h`` comes from. ``"fitted"``
+            (default, chosen by the ablation: docs/BENCHMARKS.md): each step's best fit to the
+            depths (:func:`insta_dm.losses.fitted_height_prior`, no gradient), so that ``L_h`` asks
+            the instances to agree on one height whatever the depth's scale; ``"learned"``: the
+            paper's learnable parameter (from ``height_prior``, at a tenth of the learning rate).
+            From scratch the depth's scale settles where the first steps put it, and there the
+            height that fits the objects was 0.002-0.005 while a learned ``p_h`` stayed near its
+            0.02: ``L_h`` pulled every object towards 5-10x its depth.
         balance: ``"paper"`` (default, chosen by the ablation: docs/BENCHMARKS.md) or ``"authors"``.
             ``"paper"``: ``L_p`` and ``L_g`` the masked means over the four directed views,
             ``1 - SSIM``, squared smoothness (the paper's text); ``"authors"``: the released code's
@@ -91,6 +103,7 @@ class ObjectiveConfig:
     upscale: int = 2
     gamma: float = 0.85
     height_prior: float = 0.02
+    object_height: str = "fitted"
     balance: str = "paper"
     auto_mask: bool = False
     forward_mask: bool = True
@@ -100,6 +113,8 @@ class ObjectiveConfig:
     def __post_init__(self) -> None:
         if self.object_warp not in OBJECT_WARPS:
             raise ValueError(f"object_warp: expected one of {OBJECT_WARPS}, got {self.object_warp!r}")
+        if self.object_height not in OBJECT_HEIGHTS:
+            raise ValueError(f"object_height: expected one of {OBJECT_HEIGHTS}, got {self.object_height!r}")
         if self.balance not in BALANCES:
             raise ValueError(f"objective: expected one of {BALANCES}, got {self.balance!r}")
         if not (isinstance(self.scales, int) and 1 <= self.scales <= MAX_SCALES):

@@ -46,14 +46,18 @@ def test_identical_frames_and_no_motion_cost_nothing():
     assert out.terms["valid_fraction"] > 0.9
 
 
-def test_gradients_reach_all_three_networks_and_the_height_prior():
-    model = _model()
+@pytest.mark.parametrize("object_height", ["fitted", "learned"])
+def test_gradients_reach_all_three_networks_and_the_learned_height_prior(object_height):
+    model = _model(object_height=object_height)
     out = model(_batch())
     out.loss.backward()
     for name in ("depth_net", "ego_pose_net", "obj_pose_net"):
         grads = [p.grad for p in getattr(model, name).parameters() if p.grad is not None]
         assert grads and sum(float(g.abs().sum()) for g in grads) > 0, name
-    assert model.height_prior.grad is not None and model.height_prior.grad != 0
+    if object_height == "learned":
+        assert model.height_prior.grad is not None and model.height_prior.grad != 0
+    else:  # fitted each step: the parameter is not used
+        assert model.height_prior.grad is None and out.terms["height"] > 0
     assert all(torch.isfinite(t) for t in out.terms.values())
     assert out.terms["instances"] == 2  # two instances in each of the four views
 
