@@ -14,8 +14,10 @@ depth capped at 80 m), as mean and standard deviation over the seeds. A constant
 pixel the same depth, then median-scaled) is scored beside them: a model above it has learnt nothing.
 
 Side runs (``--side``, one seed) choose the defaults: (a) and (c) with both of the authors' masks
-on (``masks``: ``--auto-mask --forward-mask``) or both off (``nomask``), and with the authors'
-balance of the terms (``authors``: ``--objective authors``). Runs go ``--jobs`` at a time, each with ``--threads``
+on (``masks``: ``--auto-mask --forward-mask``) or both off (``nomask``), with the authors'
+balance of the terms (``authors``: ``--objective authors``), and with the paper's learned height
+prior (``learned``: ``--object-height learned``; it matters to (b) and (c) only, so side it with
+``--side-variants b,c``). Runs go ``--jobs`` at a time, each with ``--threads``
 torch threads; finished runs and their scores are kept under ``--out`` and reused. A larger
 ``--steps`` on the same ``--out`` continues each run from its last checkpoint (with the learning
 rate its schedule has reached: halved at the end of each run's budget) and scores it again.
@@ -46,6 +48,7 @@ SIDE = {
     "masks": ("authors' masks on", ["--auto-mask", "--forward-mask"]),
     "nomask": ("authors' masks off", ["--no-auto-mask", "--no-forward-mask"]),
     "authors": ("authors' balance", ["--objective", "authors"]),
+    "learned": ("learned p_h", ["--object-height", "learned"]),
 }
 #: The paper's Table (KITTI Eigen, DispResNet, with geometric consistency): abs_rel all / bg / obj.
 PAPER = {"a": (0.137, 0.124, 0.309), "b": (0.146, 0.131, 0.362), "c": (0.124, 0.119, 0.178)}
