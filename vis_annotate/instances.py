@@ -106,7 +106,8 @@ class TrackInfo:
         track_id: the id written in the files.
         category_id: the track's COCO category (every frame of the track carries it).
         observed: sorted 0-based frame indices whose mask is a detection matched to the track.
-        interpolated: sorted frame indices whose mask was filled in between two observations.
+        interpolated: sorted frame indices whose mask was filled in: between two observations, or
+            just past the track's first or last one (``extend_frames``).
     """
 
     track_id: int

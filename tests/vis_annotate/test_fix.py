@@ -188,27 +188,28 @@ def test_format_errors_name_the_file_and_the_edit():
 
 def test_merge_whole_track_and_from_a_frame(out, tmp_path):
     before, cls_before = tracks(out), classes(out)
-    # The two halves of track 1 after a split at 8 go into track 6, which ends at frame 7.
-    assert max(before[6]) == 7 and min(before[1]) == 0 and max(before[1]) == 11
+    # The two halves of track 1 after a split at 9 go into track 6, which ends at frame 8 (its
+    # last view at 7, extended a frame: extend_frames).
+    assert max(before[6]) == 8 and min(before[1]) == 0 and max(before[1]) == 11
     path = edit_file(
         tmp_path / "e.json",
-        {"op": "split", "sequence": SEQ, "track": 1, "frame": 8, "new_track": 20},
+        {"op": "split", "sequence": SEQ, "track": 1, "frame": 9, "new_track": 20},
         {"op": "merge", "sequence": SEQ, "track": 20, "into": 6},
     )
     summary = fix(out, path)
     after = tracks(out)
     keep = [before[t] for t in before if t not in (1, 6)]
-    first = {t: m for t, m in before[1].items() if t < 8}
-    joined = before[6] | {t: m for t, m in before[1].items() if t >= 8}
+    first = {t: m for t, m in before[1].items() if t < 9}
+    joined = before[6] | {t: m for t, m in before[1].items() if t >= 9}
     found = same_partition(after, [*keep, first, joined])
     assert_ordered_by_size(after)
     assert_files_agree(out)
     assert summary.fixed == {SEQ: 2} and summary.ids[SEQ][6] == found[len(keep) + 1]
     assert classes(out)[found[len(keep) + 1]] == cls_before[6]  # the merged track keeps its class
 
-    # "from" on a merge: track 6's new frames 8.. go back into (what is now) the first half's track.
+    # "from" on a merge: track 6's new frames 9.. go back into (what is now) the first half's track.
     half, whole = found[len(keep)], found[len(keep) + 1]
-    path2 = edit_file(tmp_path / "e2.json", {"op": "merge", "sequence": SEQ, "track": whole, "into": half, "from": 8})
+    path2 = edit_file(tmp_path / "e2.json", {"op": "merge", "sequence": SEQ, "track": whole, "into": half, "from": 9})
     fix(out, path2)
     same_partition(tracks(out), [*keep, before[1], before[6]])
     assert_files_agree(out)

@@ -119,8 +119,9 @@ def test_short_track_under_its_final_id():
     assert info[2].observed == (0, 1, 2) and info[2].category_id == PERSON
     entry = only(review, "short_track")
     assert [e["kind"] for e in review] == ["short_track"]
-    assert (entry["track"], entry["frame"], entry["detail"]) == (2, 0, {"frames": 3})
-    assert entry["doubt"] == pytest.approx((5 - 3) / 5)
+    # Seen in frames 0-2 and written a frame past its last view (extend_frames 1): 4 frames long.
+    assert (entry["track"], entry["frame"], entry["detail"]) == (2, 0, {"frames": 4})
+    assert entry["doubt"] == pytest.approx((5 - 4) / 5)
 
 
 def test_interpolated_span():

@@ -5,7 +5,8 @@
 - :mod:`.appearance`: what an object looks like (the colour histogram of its mask).
 - :mod:`.matching`: the box pre-filter and scores of a frame's detections, the one-to-one
   assignment, canonical order, duplicate suppression.
-- :mod:`.finish`: the offline finish (gap filling, ``min_hits``, disjoint masks, ids by size).
+- :mod:`.extend`: a track's motion at its ends, and its extension past them.
+- :mod:`.finish`: the offline finish (gap filling, extension, ``min_hits``, disjoint masks, ids by size).
 - :mod:`.review`: the review list of the doubtful decisions.
 - :mod:`.tracker`: :class:`MaskTracker`, which uses all of them.
 """
@@ -21,6 +22,7 @@ __getattr__, __all__ = lazy_face(
         "matching": ["DetectionIndex", "match", "canonical_order", "suppress_duplicates"],
         "tracker": ["MaskTracker", "track_sequence"],
         "finish": ["finish_tracks", "interpolate_gaps"],
+        "extend": ["EndMotion", "end_motion", "extrapolate"],
         "review": ["KINDS", "Link", "ReviewRules", "review_list"],
     },
 )

@@ -116,6 +116,22 @@ class TrackerConfig:
             AssA on the driving / driving-dense tuning seeds, more than 1, 4 or 8
             (docs/BENCHMARKS.md). Needs the frames (``image`` of :meth:`MaskTracker.update`);
             without them, or at 0, off.
+        fill_min_visible: a filled mask (a gap's or an extension's) of which the observed masks
+            of its frame (and larger filled ones) leave less than this share is not written: the
+            object is behind a nearer one there, and what is left of the fill beside the occluder
+            is a sliver placed by guesswork (70 of the 282 filled masks that missed their object on
+            driving-dense seed 1). 0.5: +0.005 / +0.004 IDF1 on the driving / driving-dense
+            tuning seeds, about the same at 0.3 and 0.6 (docs/BENCHMARKS.md). 0: off.
+        extend_frames: each written track is extended this many frames before its first view
+            and after its last (within the sequence), its view there moved and scaled at the
+            motion fitted to its ``extend_views`` views at that end
+            (:mod:`~vis_annotate.track.extend`), written below the observed masks as a filled gap
+            is: the segmenter finds a far car only once it has grown to a few dozen pixels, and
+            loses one going behind another car a frame or two before it is gone. 1: +0.003 / +0.001 AssA on the driving / driving-dense
+            tuning seeds; 2 or 3 cost IDF1, since past a frame the fitted motion of a car in
+            perspective (partial views at the end, sizes that change by 10-25 % a frame)
+            misplaces the mask. 0: off.
+        extend_views: see ``extend_frames``.
     """
 
     tau: float = _setting(0.5, "IoU above which a track and a detection link", low=0.0, below=1.0, cli=True)
@@ -152,6 +168,11 @@ class TrackerConfig:
     reid_gate: float = _setting(2.0, "object sizes from its expected place a re-identified track may be", low=0.0)
     reid_young: int = _setting(3, "views up to which a new track may be re-identified", low=1)
     colour_weight: float = _setting(2.0, "power of the colour similarity in the assignment's score (0: off)", low=0.0)
+    fill_min_visible: float = _setting(
+        0.5, "share of a filled mask left visible below which it is not written", low=0.0, high=1.0
+    )
+    extend_frames: int = _setting(1, "frames a track is extended past its first and last views", low=0)
+    extend_views: int = _setting(5, "views at a track's end its motion there is fitted to", low=2)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):

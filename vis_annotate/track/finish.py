@@ -5,8 +5,10 @@ Once every frame has been linked (:mod:`vis_annotate.track`), we know where each
 1. tracks matched in fewer than ``min_hits`` frames are dropped (isolated false detections);
 2. with ``fill_gaps``, the frames a track was lost between two observations get its mask moved
    along the straight line between them (a track that never came back writes nothing there);
-3. the masks of each frame are made disjoint: observed masks win over interpolated ones, then the
-   larger mask;
+   with ``extend_frames``, the frames just before its first view and after its last get its view
+   there moved on at its motion (:func:`~vis_annotate.track.extend.extrapolate`);
+3. the masks of each frame are made disjoint: observed masks win over filled ones, then the
+   larger mask; a filled mask left with less than ``fill_min_visible`` of itself is not written;
 4. every frame of a track gets the track's category (:func:`~vis_annotate.classes.track_category`)
    and the score of its nearest observation;
 5. track ids are renumbered by size: track 1 has the largest maximum area over its frames (ties:
@@ -23,6 +25,7 @@ from vis_annotate.classes import track_category
 from vis_annotate.instances import TrackedSequence, TrackInfo
 from vis_annotate.masks import BoxedMask, remove_overlaps
 from vis_annotate.track.config import TrackerConfig
+from vis_annotate.track.extend import extrapolate
 from vis_annotate.track.state import Track
 
 __all__ = ["finish_tracks", "interpolate_gaps"]
@@ -62,7 +65,8 @@ def finish_tracks(
         tracks: every track the online tracker made, in creation order.
         frames: number of frames ``T``.
         size: ``(H, W)`` of the frames.
-        config: ``min_hits`` and ``fill_gaps`` are used.
+        config: ``min_hits``, ``fill_gaps``, ``fill_min_visible``, ``extend_frames`` and
+            ``extend_views`` are used.
 
     Returns:
         ``T`` tracked frames, with a :class:`~vis_annotate.instances.TrackInfo` per written track,
@@ -77,16 +81,18 @@ def finish_tracks(
         if config.fill_gaps:
             for t, mask in interpolate_gaps(track):
                 per_frame[t].append((track, mask, False))
+        for t, mask in extrapolate(track, frames, config):
+            per_frame[t].append((track, mask, False))
 
     written: list[list[tuple[Track, BoxedMask]]] = []
     max_area: dict[int, int] = {}
-    filled: dict[int, tuple[list[int], list[int]]] = {}  # uid -> (observed frames, interpolated frames)
+    filled: dict[int, tuple[list[int], list[int]]] = {}  # uid -> (observed frames, filled frames)
     for t, items in enumerate(per_frame):
         priority = np.array([(2.0 if observed else 1.0) + mask.area * 1e-9 for _, mask, observed in items])
         disjoint = remove_overlaps([mask for _, mask, _ in items], priority)
         written.append([])
-        for (track, _, observed), mask in zip(items, disjoint):
-            if mask.box is None:
+        for (track, uncut, observed), mask in zip(items, disjoint):
+            if mask.box is None or (not observed and mask.area < config.fill_min_visible * uncut.area):
                 continue
             written[-1].append((track, mask))
             max_area[track.uid] = max(max_area.get(track.uid, 0), mask.area)

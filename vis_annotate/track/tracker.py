@@ -27,8 +27,8 @@ consecutive-frame rule in the ways users of trackers ask for:
   forward by the flow and by its velocity. A lost track whose prediction fits a detection that
   another track took (the two never seen in one frame) is joined into it: one object, two fragments.
 
-The offline finish (gap filling, ``min_hits``, disjoint masks, ids by size) is
-:mod:`vis_annotate.track.finish`; every setting is a field of
+The offline finish (gap filling, extension past a track's ends, ``min_hits``, disjoint masks, ids
+by size) is :mod:`vis_annotate.track.finish`; every setting is a field of
 :class:`~vis_annotate.track.config.TrackerConfig`; the review list of the doubtful decisions is
 :mod:`vis_annotate.track.review`. A new cue is a new :class:`Cue` from
 :meth:`Track.motion_cues` (scored by aligned IoU) or a new affinity term in
@@ -62,8 +62,9 @@ _REID_MIN_AREA = 30
 #: The version of this stage's code, part of every sequence's digest: bump it by hand when a change
 #: makes the stage's output differ, so that sequences made before are annotated again on resume.
 # 3: the colours in the assignment's score (colour_weight 2); 4: the review list's repeats of a
-# place at half doubt.
-CODE_VERSION = 4
+# place at half doubt; 5: tracks extended a frame past their ends (extend_frames 1), filled masks
+# mostly hidden by nearer ones not written (fill_min_visible 0.5).
+CODE_VERSION = 5
 
 
 @dataclass(frozen=True)
