@@ -26,13 +26,17 @@ FRAMES, H, W = 12, 96, 320
 SEQ = "seq0000"
 
 
+#: The edits below pick frames by where tracks end: at their last views, not extended past them.
+TRACKS = {"extend_frames": 0}
+
+
 @pytest.fixture(scope="module")
 def built(tmp_path_factory) -> tuple[Path, Path]:
     """A finished dataset of two noisy synthetic sequences, and its synth folder."""
     synth = tmp_path_factory.mktemp("synth")
     generate(synth, preset="noisy", sequences=2, frames=FRAMES, height=H, width=W, seed=5)
     out = tmp_path_factory.mktemp("built") / "out"
-    summary = run(synth_config(synth, out), progress=False)
+    summary = run(synth_config(synth, out, **TRACKS), progress=False)
     assert summary.merged and not summary.failed
     return out, synth
 
@@ -188,28 +192,27 @@ def test_format_errors_name_the_file_and_the_edit():
 
 def test_merge_whole_track_and_from_a_frame(out, tmp_path):
     before, cls_before = tracks(out), classes(out)
-    # The two halves of track 1 after a split at 9 go into track 6, which ends at frame 8 (its
-    # last view at 7, extended a frame: extend_frames).
-    assert max(before[6]) == 8 and min(before[1]) == 0 and max(before[1]) == 11
+    # The two halves of track 1 after a split at 8 go into track 6, which ends at frame 7.
+    assert max(before[6]) == 7 and min(before[1]) == 0 and max(before[1]) == 11
     path = edit_file(
         tmp_path / "e.json",
-        {"op": "split", "sequence": SEQ, "track": 1, "frame": 9, "new_track": 20},
+        {"op": "split", "sequence": SEQ, "track": 1, "frame": 8, "new_track": 20},
         {"op": "merge", "sequence": SEQ, "track": 20, "into": 6},
     )
     summary = fix(out, path)
     after = tracks(out)
     keep = [before[t] for t in before if t not in (1, 6)]
-    first = {t: m for t, m in before[1].items() if t < 9}
-    joined = before[6] | {t: m for t, m in before[1].items() if t >= 9}
+    first = {t: m for t, m in before[1].items() if t < 8}
+    joined = before[6] | {t: m for t, m in before[1].items() if t >= 8}
     found = same_partition(after, [*keep, first, joined])
     assert_ordered_by_size(after)
     assert_files_agree(out)
     assert summary.fixed == {SEQ: 2} and summary.ids[SEQ][6] == found[len(keep) + 1]
     assert classes(out)[found[len(keep) + 1]] == cls_before[6]  # the merged track keeps its class
 
-    # "from" on a merge: track 6's new frames 9.. go back into (what is now) the first half's track.
+    # "from" on a merge: track 6's new frames 8.. go back into (what is now) the first half's track.
     half, whole = found[len(keep)], found[len(keep) + 1]
-    path2 = edit_file(tmp_path / "e2.json", {"op": "merge", "sequence": SEQ, "track": whole, "into": half, "from": 9})
+    path2 = edit_file(tmp_path / "e2.json", {"op": "merge", "sequence": SEQ, "track": whole, "into": half, "from": 8})
     fix(out, path2)
     same_partition(tracks(out), [*keep, before[1], before[6]])
     assert_files_agree(out)
@@ -437,7 +440,7 @@ def test_a_later_run_keeps_fixed_sequences_or_refuses(out, built, tmp_path):
     _, synth = built
     fix(out, edit_file(tmp_path / "e.json", {"op": "delete_track", "sequence": SEQ, "track": 3}))
     fixed = snapshot(out)
-    cfg = synth_config(synth, out)
+    cfg = synth_config(synth, out, **TRACKS)
     summary = run(cfg, progress=False)
     assert sorted(summary.skipped) == [SEQ, "seq0001"] and summary.merged
     kept = snapshot(out)

@@ -32,7 +32,8 @@ def dataset(tmp_path_factory) -> Path:
     synth = tmp_path_factory.mktemp("synth")
     generate(synth, preset="noisy", sequences=2, frames=12, height=96, width=320, seed=5)
     out = tmp_path_factory.mktemp("edits") / "out"
-    assert run(synth_config(synth, out), progress=False).merged
+    # The edits below pick frames by where tracks end: their last views, no extension past them.
+    assert run(synth_config(synth, out, extend_frames=0), progress=False).merged
     write_viewer(out)
     return out
 
