@@ -26,13 +26,17 @@ FRAMES, H, W = 12, 96, 320
 SEQ = "seq0000"
 
 
+#: The edits below pick frames by where tracks end: at their last views, not extended past them.
+TRACKS = {"extend_frames": 0}
+
+
 @pytest.fixture(scope="module")
 def built(tmp_path_factory) -> tuple[Path, Path]:
     """A finished dataset of two noisy synthetic sequences, and its synth folder."""
     synth = tmp_path_factory.mktemp("synth")
     generate(synth, preset="noisy", sequences=2, frames=FRAMES, height=H, width=W, seed=5)
     out = tmp_path_factory.mktemp("built") / "out"
-    summary = run(synth_config(synth, out), progress=False)
+    summary = run(synth_config(synth, out, **TRACKS), progress=False)
     assert summary.merged and not summary.failed
     return out, synth
 
@@ -436,7 +440,7 @@ def test_a_later_run_keeps_fixed_sequences_or_refuses(out, built, tmp_path):
     _, synth = built
     fix(out, edit_file(tmp_path / "e.json", {"op": "delete_track", "sequence": SEQ, "track": 3}))
     fixed = snapshot(out)
-    cfg = synth_config(synth, out)
+    cfg = synth_config(synth, out, **TRACKS)
     summary = run(cfg, progress=False)
     assert sorted(summary.skipped) == [SEQ, "seq0001"] and summary.merged
     kept = snapshot(out)
