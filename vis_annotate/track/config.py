@@ -127,10 +127,10 @@ class TrackerConfig:
             motion fitted to its ``extend_views`` views at that end
             (:mod:`~vis_annotate.track.extend`), written below the observed masks as a filled gap
             is: the segmenter finds a far car only once it has grown to a few dozen pixels, and
-            loses one going behind another car a frame or two before it is gone. 1: +0.003 / +0.001 AssA on the driving / driving-dense
-            tuning seeds; 2 or 3 cost IDF1, since past a frame the fitted motion of a car in
-            perspective (partial views at the end, sizes that change by 10-25 % a frame)
-            misplaces the mask. 0: off.
+            loses one going behind another car a frame or two before it is gone. 1: +0.003 /
+            +0.001 AssA on the driving / driving-dense tuning seeds; 2 or 3 cost IDF1, since
+            past a frame the fitted motion of a car in perspective (partial views at the end,
+            sizes that change by 10-25 % a frame) misplaces the mask. 0: off.
         extend_views: see ``extend_frames``.
     """
 

@@ -4,7 +4,8 @@
 track in id order: ``id`` as written in the MOTS, instance-map and YouTube-VIS files, ``category``
 its KITTI-MOTS class id, ``coco_category`` its COCO category id, ``frames`` the 0-based frame
 indices whose mask is a matched detection and ``interpolated`` those whose mask was filled in by
-gap interpolation or a track's extension past its ends (both sorted; a frame is in at most one). The viewer and review lists read it.
+gap interpolation or a track's extension past its ends (both sorted; a frame is in at most one).
+The viewer and review lists read it.
 """
 
 from __future__ import annotations
