@@ -99,12 +99,18 @@ def _constant_map(test_set: Path, out: Path) -> dict[str, dict[str, float]]:
 
 def _train_command(args, run_dir: Path, train_set: Path, flags: list[str], seed: int) -> list[str]:
     height, width = args.height, args.width
-    resume = ["--resume"] if (run_dir / "checkpoints").is_dir() else []
+    epochs = args.steps // args.epoch_size
+    resume, decay_every = [], max(1, epochs)
+    if (run_dir / "checkpoints").is_dir():
+        # A continued run keeps its schedule (insta-dm train refuses another): its rate was halved
+        # at the end of its first budget and stays so.
+        resume = ["--resume"]
+        decay_every = json.loads((run_dir / "config.json").read_text())["config"]["lr_decay_every"]
     return [str(a) for a in (
         BIN / "insta-dm", "train", "--data", train_set / "vis", "--output", run_dir,
-        "--epochs", args.steps // args.epoch_size, "--epoch-size", args.epoch_size,
+        "--epochs", epochs, "--epoch-size", args.epoch_size,
         "--batch-size", args.batch_size, "--height", height, "--width", width, "--lr", args.lr,
-        "--lr-decay-every", max(1, args.steps // args.epoch_size), "--seed", seed, "--threads", args.threads,
+        "--lr-decay-every", decay_every, "--seed", seed, "--threads", args.threads,
         "--device", args.device, "--log-every", 10, "--val-batches", 0, *resume, *args.base, *flags,
     )]  # fmt: skip
 
