@@ -80,8 +80,8 @@ class ObjectiveConfig:
             the synthesised view matches the target better (mean L1) than the unwarped source does,
             which drops what moves with the camera and textureless regions. Off by default: from
             scratch, with it the baseline stayed at a near-still camera on one training seed in
-            three whatever else was changed, and without it on none (8 of the ablation's 9 runs
-            left it); where training does take off it is much better on cars that move with the
+            three whatever else was changed, and without it on none (every run of the ablation's
+            three-seed table left it); where training does take off it is much better on cars that move with the
             camera (docs/BENCHMARKS.md, the ablation).
         forward_mask: the authors' forward-warp validity mask: a pixel counts only where the
             source, forward-projected by ego-motion, reaches it (drops disocclusions and pixels
