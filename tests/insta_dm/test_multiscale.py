@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 import torch
 from click.testing import CliRunner
+from snippets import snippet_batch
 from torch import nn
 
 from insta_dm.model import InstaDM, ObjectiveConfig
@@ -56,23 +57,13 @@ class _Scales(nn.Module):
         return [m.expand(image.shape[0], 1, *image.shape[-2:]) + self.anchor for m in self.maps]
 
 
-def _batch():
-    g = torch.Generator().manual_seed(0)
-    B, h, w = 1, 32, 48
-    tgt = torch.rand(B, 3, h, w, generator=g)
-    masks = torch.zeros(B, 2, 1, h, w)
-    masks[:, :, 0, 10:20, 10:30] = 1
-    K = torch.tensor([[[30.0, 0, (w - 1) / 2], [0, 30, (h - 1) / 2], [0, 0, 1]]])
-    return {"tgt": tgt, "refs": torch.rand(B, 2, 3, h, w, generator=g), "K": K, "tgt_masks": masks, "ref_masks": masks}
-
-
 @pytest.mark.parametrize("instances", [False, True])
 def test_the_terms_are_the_mean_over_scales_of_each_scale_alone(instances):
     g = torch.Generator().manual_seed(1)
     maps = [2 + 8 * torch.rand(1, 1, 32, 48, generator=g) for _ in range(3)]
     torch.manual_seed(0)
     ego, obj = build_pose_net(), build_pose_net()
-    batch = _batch()
+    batch = snippet_batch(32, 48, [(10, 20, 10, 30)], focal=30.0)
     multi = InstaDM(_Scales(maps), ego, obj, ObjectiveConfig(instances=instances, scales=3))(batch).terms
     singles = [InstaDM(_Scales([m]), ego, obj, ObjectiveConfig(instances=instances))(batch).terms for m in maps]
     for name in TERMS:
@@ -86,7 +77,7 @@ def test_object_motions_are_estimated_once_and_every_head_learns():
     model = InstaDM(build_depth_net(scales=4), build_pose_net(), build_pose_net(), ObjectiveConfig(scales=4))
     calls = []
     model.obj_pose_net.register_forward_hook(lambda *_: calls.append(1))
-    batch = _batch()
+    batch = snippet_batch(32, 48, [(10, 20, 10, 30)], focal=30.0)
     batch = {k: v if k == "K" else torch.nn.functional.interpolate(v.flatten(0, -4), (64, 96)).unflatten(0, v.shape[:-3])
              for k, v in batch.items()}  # fmt: skip
     batch["K"] = batch["K"] * torch.tensor([[2.0], [2.0], [1.0]])

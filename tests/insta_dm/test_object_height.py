@@ -5,6 +5,7 @@ depth disagrees with the others towards them."""
 from __future__ import annotations
 
 import torch
+from snippets import snippet_batch
 
 from insta_dm.losses import fitted_height_prior, height_prior_loss
 from insta_dm.model import InstaDM, ObjectiveConfig
@@ -54,19 +55,8 @@ def test_an_object_at_the_wrong_depth_is_pulled_towards_the_height_the_others_ag
     assert all(on(k).abs().max() < on(3).min() for k in range(3))  # the agreeing ones barely move
 
 
-def _batch():
-    g = torch.Generator().manual_seed(0)
-    h, w = 64, 96
-    masks = torch.zeros(1, 2, 2, h, w)
-    masks[:, :, 0, 30:50, 10:30] = 1
-    masks[:, :, 1, 35:45, 50:70] = 1
-    K = torch.tensor([[[60.0, 0, (w - 1) / 2], [0, 60, (h - 1) / 2], [0, 0, 1]]])
-    return {"tgt": torch.rand(1, 3, h, w, generator=g), "refs": torch.rand(1, 2, 3, h, w, generator=g), "K": K,
-            "tgt_masks": masks, "ref_masks": masks}  # fmt: skip
-
-
 def test_a_training_step_logs_the_height_it_used():
-    batch = _batch()
+    batch = snippet_batch(64, 96, [(30, 50, 10, 30), (35, 45, 50, 70)])
     for mode in ("learned", "fitted"):
         torch.manual_seed(0)
         model = InstaDM(build_depth_net(), build_pose_net(), build_pose_net(), ObjectiveConfig(object_height=mode))

@@ -9,6 +9,7 @@ import math
 import pytest
 import torch
 from click.testing import CliRunner
+from snippets import snippet_batch
 
 from insta_dm.geometry import pose_vec_to_mat
 from insta_dm.losses import edge_aware_smoothness, object_displacement, photometric_error, ssim, translation_prior_loss
@@ -56,13 +57,7 @@ def test_forward_mask_keeps_only_pixels_the_forward_projection_reached():
 
 
 def test_masks_change_what_the_loss_counts_in_a_training_step():
-    g = torch.Generator().manual_seed(1)
-    B, h, w = 1, 64, 96
-    tgt = torch.rand(B, 3, h, w, generator=g)
-    masks = torch.zeros(B, 2, 1, h, w)
-    masks[:, :, 0, 20:40, 10:40] = 1
-    K = torch.tensor([[60.0, 0, (w - 1) / 2], [0, 60, (h - 1) / 2], [0, 0, 1]]).expand(B, 3, 3).clone()
-    batch = {"tgt": tgt, "refs": torch.rand(B, 2, 3, h, w, generator=g), "K": K, "tgt_masks": masks, "ref_masks": masks}
+    batch = snippet_batch(64, 96, [(20, 40, 10, 40)], seed=1)
     on = _model()(batch).terms["valid_fraction"]
     off = _model(auto_mask=False, forward_mask=False)(batch).terms["valid_fraction"]
     assert 0 < on < off

@@ -8,10 +8,9 @@ are chosen by hand, so each frame's truth is known.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 import pytest
+from scenes import Box, Scene
 
 from vis_annotate.instances import Detections
 from vis_annotate.track import TrackerConfig, track_sequence
@@ -20,62 +19,14 @@ CAR = 3
 H, W = 120, 320
 
 
-@dataclass
-class Box:
-    """A car: ``x(t)`` its left edge (None: not in the scene), rows ``y0:y1``, ``width`` px; the
-    lower its bottom edge, the nearer it is."""
-
-    x: object
-    y0: int
-    y1: int
-    width: int
-    missed: set[int] = field(default_factory=set)  # frames the detector misses it in
-
-    def full(self, t: int) -> np.ndarray:
-        m = np.zeros((H, W), bool)
-        x = self.x(t)
-        if x is not None:
-            x0 = int(round(x))
-            m[self.y0 : self.y1, max(x0, 0) : max(x0 + self.width, 0)] = True
-        return m
-
-
-@dataclass
-class Scene:
-    cars: list[Box]
-    frames: int = 20
-
-    def visible(self, t: int) -> list[np.ndarray]:
-        """Each car's visible mask: nearer cars (lower bottom edge) hide farther ones."""
-        full = [c.full(t) for c in self.cars]
-        out = []
-        for i, c in enumerate(self.cars):
-            m = full[i].copy()
-            for j, other in enumerate(self.cars):
-                if other.y1 > c.y1:
-                    m &= ~full[j]
-            out.append(m)
-        return out
-
-    def detections(self, t: int) -> Detections:
-        masks = [m for c, m in zip(self.cars, self.visible(t)) if t not in c.missed and m.sum() >= 25]
-        if not masks:
-            return Detections.empty(H, W)
-        n = len(masks)
-        return Detections(np.stack(masks), np.full(n, CAR, np.int64), np.full(n, 0.9, np.float32))
-
-    def _flow(self, t: int, dt: int) -> np.ndarray:
-        f = np.zeros((H, W, 2), np.float32)
-        for c, m in zip(self.cars, self.visible(t)):
-            a, b = c.x(t), c.x(t + dt)
-            if a is not None and b is not None:
-                f[m, 0] = b - a
-        return f
-
-    def track(self, config: TrackerConfig):
-        dets = [self.detections(t) for t in range(self.frames)]
-        flows = [(self._flow(t, 1), self._flow(t + 1, -1), None) for t in range(self.frames - 1)]
-        return track_sequence(dets, flows, config)
+def track(scene: Scene, config: TrackerConfig, missed: dict[int, set[int]]):
+    """``scene`` tracked from exact flows and detections of every box visible by 25 px or more,
+    but box ``i`` in the frames ``missed[i]``."""
+    dets = [
+        scene.detections(t, drop={i for i, frames in missed.items() if t in frames}, min_area=25)
+        for t in range(scene.frames)
+    ]
+    return track_sequence(dets, [scene.flows(t) for t in range(scene.frames - 1)], config)
 
 
 def masks_on(scene: Scene, tracked, i: int) -> dict[int, np.ndarray]:
@@ -94,17 +45,12 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum() / (a | b).sum())
 
 
-def moving(t: int) -> float:
-    """Left edge of a car driving right at 3 px a frame."""
-    return 60.0 + 3 * t
-
-
 @pytest.mark.parametrize("extend", [0, 2])
 def test_a_track_is_extended_past_its_first_and_last_detection(extend):
-    # Detected in frames 5..14 only; in view (and in the truth) in all 20.
-    car = Box(moving, 40, 52, 16, missed=set(range(5)) | set(range(15, 20)))
-    scene = Scene([car])
-    tracked = scene.track(TrackerConfig(extend_frames=extend))
+    # A car driving right at 3 px a frame, detected in frames 5..14 only; in view (and in the
+    # truth) in all 20.
+    scene = Scene(20, [Box(CAR, 60, 40, 16, 12, vx=3)], height=H, width=W)
+    tracked = track(scene, TrackerConfig(extend_frames=extend), {0: set(range(5)) | set(range(15, 20))})
     got = masks_on(scene, tracked, 0)
     expected = set(range(5 - extend, 15 + extend))
     assert set(got) == expected
@@ -149,10 +95,10 @@ def test_an_extension_follows_a_car_that_grows_and_stops_where_it_leaves_the_fra
 def test_a_filled_mask_mostly_hidden_by_a_nearer_car_is_not_written(min_visible, hidden_filled):
     # A parked car, missed in frames 5-7 while a nearer van passing in front hides 3/4 of it,
     # and missed again in frames 12-13 with nothing in front.
-    parked = Box(lambda t: 100.0, 40, 52, 16, missed={5, 6, 7, 12, 13})
-    van = Box(lambda t: 104.0 if 5 <= t <= 7 else None, 30, 70, 40)
-    scene = Scene([parked, van])
-    tracked = scene.track(TrackerConfig(fill_min_visible=min_visible))
+    parked = Box(CAR, 100, 40, 16, 12)
+    van = Box(CAR, 104, 30, 40, 40, z=1, first=5, last=7)
+    scene = Scene(20, [parked, van], height=H, width=W)
+    tracked = track(scene, TrackerConfig(fill_min_visible=min_visible), {0: {5, 6, 7, 12, 13}})
     got = masks_on(scene, tracked, 0)
     assert {12, 13} <= set(got)  # a gap in the open is filled either way
     for t in (12, 13):
