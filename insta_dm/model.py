@@ -297,18 +297,15 @@ class InstaDM(nn.Module):
         if not cfg.instances or N == 0:
             return InstancePixels.none(src_depth), _ObjectMotions.none(src_depth), src_depth.new_zeros(())
         K = v["K"]
-        in_dst = v["dst_masks"].amax((2, 3)) > 0  # [V, N]
+        if motions is None:
+            motions = self._object_motions(v, dst_depth, T_s_d, fw, autocast)
+        owner, slot = motions.owner, motions.slot
+        if owner.numel() == 0:
+            return InstancePixels.none(src_depth), motions, src_depth.new_zeros(())
         if cfg.object_warp == "forward":
-            # The paper: Obj-PoseNet sees the instance forward-projected by ego-motion (the source's
-            # geometry) and the destination's instance; the intermediate view is then inverse-warped
-            # with the destination depth and the object's motion.
+            # The paper: the intermediate view (the source forward-projected by ego-motion) is
+            # inverse-warped with the destination depth and the object's motion.
             assert fw is not None
-            if motions is None:
-                owner, slot = (in_dst & (fw.masks.amax((2, 3)) > 0)).nonzero(as_tuple=True)
-                motions = self._object_motions(fw.image[owner] * fw.masks[owner, slot, None], v, owner, slot, autocast)
-            owner, slot = motions.owner, motions.slot
-            if owner.numel() == 0:
-                return InstancePixels.none(src_depth), motions, src_depth.new_zeros(())
             instances = synthesize_instances(
                 source=fw.image,
                 source_depth=fw.depth,
@@ -319,17 +316,8 @@ class InstaDM(nn.Module):
                 source_masks=fw.masks[owner, slot, None],
             )
         else:
-            # The ablation's inverse warping: the source inverse-warped by ego-motion on the
-            # destination's instance, and the object sampled from the source with both motions,
-            # where the destination's mask says (not where a warp puts it).
-            dst_masks = v["dst_masks"]
-            if motions is None:
-                owner, slot = (in_dst & (v["src_masks"].amax((2, 3)) > 0)).nonzero(as_tuple=True)
-                moved = inverse_warp(v["src"][owner], dst_depth[owner], T_s_d[owner], K[owner])[0]
-                motions = self._object_motions(moved * dst_masks[owner, slot, None], v, owner, slot, autocast)
-            owner, slot = motions.owner, motions.slot
-            if owner.numel() == 0:
-                return InstancePixels.none(src_depth), motions, src_depth.new_zeros(())
+            # The ablation's inverse warping: the object sampled from the source with both motions
+            # chained, where the destination's mask says (not where a warp puts it).
             instances = synthesize_instances(
                 source=v["src"],
                 source_depth=src_depth,
@@ -340,7 +328,7 @@ class InstaDM(nn.Module):
                 # Only where the object's motion lands on the object in the source: the rest of its
                 # destination mask (what the source did not see of it) is a hole, not another surface.
                 source_masks=v["src_masks"][owner, slot, None],
-                dst_masks=dst_masks[owner, slot, None],
+                dst_masks=v["dst_masks"][owner, slot, None],
             )
 
         # Per view and slot (cheap reductions), then the present instances.
@@ -355,10 +343,21 @@ class InstaDM(nn.Module):
         return instances, motions, per_instance.sum() / n_views
 
     def _object_motions(
-        self, moved: Tensor, v: dict[str, Tensor], owner: Tensor, slot: Tensor, autocast: bool
+        self, v: dict[str, Tensor], dst_depth: Tensor, T_s_d: Tensor, fw: ForwardProjection | None, autocast: bool
     ) -> _ObjectMotions:
-        """Obj-PoseNet on each ego-compensated instance ``moved [C, 3, H, W]`` and the destination's
-        instance: its ``T_d_fw``. As for the ego-motion, the inverse is the other direction's motion."""
+        """Obj-PoseNet on every instance present in both frames of a view: its ``T_d_fw``, from the
+        instance seen after ego-motion (forward-projected, the paper's ``"forward"``; or the source
+        inverse-warped by ego-motion onto the destination's mask, ``"inverse"``) to the
+        destination's instance. As for the ego-motion, the inverse is the other direction's motion."""
+        in_dst = v["dst_masks"].amax((2, 3)) > 0  # [V, N]
+        if self.config.object_warp == "forward":
+            assert fw is not None
+            owner, slot = (in_dst & (fw.masks.amax((2, 3)) > 0)).nonzero(as_tuple=True)
+            moved = fw.image[owner] * fw.masks[owner, slot, None]
+        else:
+            owner, slot = (in_dst & (v["src_masks"].amax((2, 3)) > 0)).nonzero(as_tuple=True)
+            moved = inverse_warp(v["src"][owner], dst_depth[owner], T_s_d[owner], v["K"][owner])[0]
+            moved = moved * v["dst_masks"][owner, slot, None]
         if owner.numel() == 0:
             return _ObjectMotions(owner, slot, moved.new_zeros(0, 4, 4))
         target = v["dst"][owner] * v["dst_masks"][owner, slot, None]
