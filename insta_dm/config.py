@@ -184,7 +184,8 @@ class TrainConfig:
         objective = dict(values.pop("objective", {}))
         # ... and before L_h's height was fitted, with the learned p_h.
         objective.setdefault("object_height", "learned")
-        weights = LossWeights(**objective.pop("weights", {}))
+        # ... and before L_m, without it.
+        weights = LossWeights(**{"stillness": 0.0, **objective.pop("weights", {})})
         return cls(**values, objective=ObjectiveConfig(weights=weights, **objective))
 
 
@@ -272,6 +273,8 @@ WEIGHT_HELP = {
     "smoothness": "lambda_s",
     "translation": "lambda_t",
     "height": "lambda_h",
+    "stillness": "lambda_m, each object's displacement over its distance (not the paper's, 0 there: "
+    "leaves parked cars' parallax to the camera's motion)",
 }
 #: Fields of the objective the command line does not offer: their defaults hold.
 NOT_OFFERED = ("gamma", "height_prior")

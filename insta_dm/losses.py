@@ -9,6 +9,8 @@
 * :func:`translation_prior_loss`: ``L_t``, the norm difference plus a cosine term between the
   displacement the predicted motion gives the object's centroid (:func:`object_displacement`) and
   the mean 3D shift of the object's points (:func:`translation_prior`).
+* :func:`stillness_loss`: ``L_m`` (not the paper's; off by default), each object's displacement
+  over its distance, so that an object moves only where the images ask it to.
 * :func:`height_prior_loss`: ``L_h``, an object's mean depth against ``f_y p_h / h``, over the image's
   detached mean depth.
 
@@ -38,6 +40,7 @@ __all__ = [
     "object_displacement",
     "translation_prior",
     "translation_prior_loss",
+    "stillness_loss",
     "mask_pixel_height",
     "fitted_height_prior",
     "height_prior_loss",
@@ -283,6 +286,29 @@ def translation_prior_loss(translation: Tensor, prior: Tensor, valid: Tensor, *,
     cosine = (translation * prior).sum(-1) / (norm_t * norm_p).clamp(min=eps)
     angle = torch.where(defined, 1 - cosine, torch.zeros_like(cosine))
     return ((norm_t - norm_p).abs() + angle) * valid
+
+
+def stillness_loss(displacement: Tensor, points: Tensor, valid: Tensor, *, eps: float = 1e-6) -> Tensor:
+    """Per instance, ``||T p - p|| / ||p||``: how far the object's own motion moves its centroid, in
+    units of its distance (so the term does not depend on the depth's scale).
+
+    A sparsity prior on the object motions, in the spirit of the one Li et al. (CoRL 2020) put on
+    their residual translation field: an object costs nothing only when it does not move, so a
+    parked car's parallax is left to the camera's motion and the depth to explain rather than to a
+    motion of its own.
+
+    Args:
+        displacement: ``[..., 3]`` each object's displacement (:func:`object_displacement`).
+        points: ``[..., 3]`` the centroid it is measured at (the displacement's ``points``).
+        valid: ``[...]`` bool, the instances whose centroid is known.
+
+    Returns:
+        ``[...]`` the loss of each instance (gradient to the displacement only), 0 where not ``valid``.
+    """
+    dims = check_shape(displacement, "... 3", "displacement")
+    check_shape(points, "... 3", "points", dims)
+    distance = points.detach().norm(dim=-1).clamp(min=eps)
+    return displacement.norm(dim=-1) / distance * valid
 
 
 def mask_pixel_height(masks: Tensor) -> Tensor:

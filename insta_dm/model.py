@@ -23,6 +23,7 @@ from insta_dm.losses import (
     moved_source_centroid,
     object_displacement,
     photometric_error,
+    stillness_loss,
     translation_prior,
     translation_prior_loss,
 )
@@ -235,7 +236,7 @@ class InstaDM(nn.Module):
         fw = forward_project(v["src"], v["src_masks"], src_depth, T_d_s, v["K"], upscale=cfg.upscale) if need_fw else None
 
         background = synthesize_background(v["src"], src_depth, dst_depth, T_s_d, v["K"], bg)
-        instances, motions, translation = self._instances(v, src_depth, dst_depth, T_d_s, T_s_d, fw, motions, autocast)
+        instances, motions, priors = self._instances(v, src_depth, dst_depth, T_d_s, T_s_d, fw, motions, autocast)
         view = compose(background, instances)
         mask = self._loss_mask(view, v, fw)
 
@@ -251,7 +252,7 @@ class InstaDM(nn.Module):
             "geometric": reduce(view.inconsistency, mask),
             # The authors sum the three frames' means: the frames are equal blocks of the batch.
             "smoothness": 3 * smoothness if authors else smoothness,
-            "translation": translation,
+            **priors,
             "height": depth.new_zeros(()),
         }
         height = self.height_prior
@@ -286,22 +287,23 @@ class InstaDM(nn.Module):
         fw: ForwardProjection | None,
         motions: _ObjectMotions | None,
         autocast: bool,
-    ) -> tuple[InstancePixels, _ObjectMotions, Tensor]:
-        """The instances' synthesis and ``L_t``, with Obj-PoseNet run on every instance present in a
-        view unless ``motions`` (another scale's) are given.
+    ) -> tuple[InstancePixels, _ObjectMotions, dict[str, Tensor]]:
+        """The instances' synthesis and the motion priors, with Obj-PoseNet run on every instance
+        present in a view unless ``motions`` (another scale's) are given.
 
-        Returns ``(instances, motions, L_t [])``.
+        Returns ``(instances, motions, {"translation": L_t [], "stillness": L_m []})``.
         """
         cfg = self.config
         n_views, N = v["dst_masks"].shape[:2]
+        zero = src_depth.new_zeros(())
         if not cfg.instances or N == 0:
-            return InstancePixels.none(src_depth), _ObjectMotions.none(src_depth), src_depth.new_zeros(())
+            return InstancePixels.none(src_depth), _ObjectMotions.none(src_depth), {"translation": zero, "stillness": zero}
         K = v["K"]
         if motions is None:
             motions = self._object_motions(v, dst_depth, T_s_d, fw, autocast)
         owner, slot = motions.owner, motions.slot
         if owner.numel() == 0:
-            return InstancePixels.none(src_depth), motions, src_depth.new_zeros(())
+            return InstancePixels.none(src_depth), motions, {"translation": zero, "stillness": zero}
         if cfg.object_warp == "forward":
             # The paper: the intermediate view (the source forward-projected by ego-motion) is
             # inverse-warped with the destination depth and the object's motion.
@@ -336,11 +338,15 @@ class InstaDM(nn.Module):
         # The prior is a displacement of the object's points, so L_t compares it with the displacement
         # the predicted motion gives them (their centroid at the source's time, moved), not with the
         # pose's translation column, which a rotation about a point ahead makes large for no motion.
-        centroid, _ = moved_source_centroid(src_depth, v["src_masks"], T_d_s, K)
-        displacement = object_displacement(motions.T_d_fw, centroid[owner, slot])
-        # L_t: summed over the instances of a view, averaged over views.
-        per_instance = translation_prior_loss(displacement, prior[owner, slot], known[owner, slot])
-        return instances, motions, per_instance.sum() / n_views
+        centroid, seen = moved_source_centroid(src_depth, v["src_masks"], T_d_s, K)
+        centroid, seen = centroid[owner, slot], seen[owner, slot]
+        displacement = object_displacement(motions.T_d_fw, centroid)
+        # Both priors: summed over the instances of a view, averaged over views.
+        priors = {
+            "translation": translation_prior_loss(displacement, prior[owner, slot], known[owner, slot]),
+            "stillness": stillness_loss(displacement, centroid, seen),
+        }
+        return instances, motions, {name: p.sum() / n_views for name, p in priors.items()}
 
     def _object_motions(
         self, v: dict[str, Tensor], dst_depth: Tensor, T_s_d: Tensor, fw: ForwardProjection | None, autocast: bool

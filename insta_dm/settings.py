@@ -23,8 +23,8 @@ OBJECT_HEIGHTS = ("fitted", "learned")
 #: Most scales the loss can be computed at (DepthNet's disparity heads at strides 1 to 8).
 MAX_SCALES = 4
 
-#: The loss terms, in the order the paper lists them.
-TERMS = ("photometric", "geometric", "smoothness", "translation", "height")
+#: The loss terms, in the order the paper lists them, then ``L_m`` (not the paper's).
+TERMS = ("photometric", "geometric", "smoothness", "translation", "height", "stillness")
 
 #: How the terms are reduced (:class:`ObjectiveConfig`): as the paper writes them, or as the
 #: authors' released code (on which the paper's loss weights were tuned) computes them.
@@ -33,13 +33,18 @@ BALANCES = ("paper", "authors")
 
 @dataclass(frozen=True)
 class LossWeights:
-    """``lambda_p, lambda_g, lambda_s, lambda_t, lambda_h``: the paper's 2.0 / 1.0 / 0.1 / 0.1 / 0.02."""
+    """``lambda_p, lambda_g, lambda_s, lambda_t, lambda_h``: the paper's 2.0 / 1.0 / 0.1 / 0.1 / 0.02;
+    ``lambda_m`` of the stillness prior ``L_m`` (:func:`insta_dm.losses.stillness_loss`), not the
+    paper's (its 0 is the paper's objective): 1.0, chosen by the ablation (docs/BENCHMARKS.md), where
+    without it two training seeds of three let the objects' motions take the parked cars' parallax
+    and trained a flat background."""
 
     photometric: float = 2.0
     geometric: float = 1.0
     smoothness: float = 0.1
     translation: float = 0.1
     height: float = 0.02
+    stillness: float = 1.0
 
     def __post_init__(self) -> None:
         for name in TERMS:

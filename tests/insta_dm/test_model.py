@@ -100,7 +100,7 @@ def test_inverse_object_warp_trains_the_same_networks():
 
 
 def test_the_loss_is_the_weighted_sum_of_its_terms():
-    weights = LossWeights(photometric=1.0, geometric=0.5, smoothness=2.0, translation=0.25, height=4.0)
+    weights = LossWeights(photometric=1.0, geometric=0.5, smoothness=2.0, translation=0.25, height=4.0, stillness=3.0)
     out = _model(weights=weights)(_batch())
     expected = sum(getattr(weights, name) * out.terms[name] for name in TERMS)
     torch.testing.assert_close(out.loss.detach(), expected)

@@ -51,7 +51,7 @@ def test_cli_writes_metrics_checkpoints_and_samples(dataset, tmp_path):
     for row in rows:
         assert {"loss", "lr", "epoch", *TERMS} <= set(row)
         weighted = 2.0 * row["photometric"] + row["geometric"] + 0.1 * row["smoothness"]
-        weighted += 0.1 * row["translation"] + 0.02 * row["height"]
+        weighted += 0.1 * row["translation"] + 0.02 * row["height"] + row["stillness"]
         assert row["loss"] == pytest.approx(weighted, rel=1e-5)
     assert [r["epoch"] for r in _rows(run_dir, "val")] == [1, 2]  # 1-based, as the progress bar
     assert [step for step, _ in list_checkpoints(run_dir)] == [2, 4]
