@@ -6,6 +6,7 @@ order and their duplicate suppression.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from functools import cached_property
 
 import cv2
@@ -67,6 +68,35 @@ def suppress_duplicates(masks: Sequence[BoxedMask], scores: np.ndarray, iou: flo
         if (ious[i, keep] <= iou).all():
             keep.append(int(i))
     return np.sort(keep)
+
+
+@dataclass(frozen=True)
+class _ShiftFrame:
+    """A prediction's window for :meth:`DetectionIndex._best_shift`: its box grown by the radius.
+
+    Attributes:
+        wy, wx: the window's top-left corner in the frame (may lie outside it).
+        shape: the window's ``(height, width)``.
+        inside: ``(y0, y1, x0, x1)`` of the window inside the frame.
+        crop: the prediction's crop as bits, ``width`` bits a row (:func:`_bits`).
+        free: the window's pixels on no detection as bits (0 outside the frame).
+    """
+
+    wy: int
+    wx: int
+    shape: tuple[int, int]
+    inside: tuple[int, int, int, int]
+    crop: int
+    free: int
+
+
+#: The 8-neighbourhood (and the centre) in the order the hill-climb of ``_best_shift`` tries them.
+_NEIGHBOURS = tuple((dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1))
+
+
+def _bits(mask: np.ndarray) -> int:
+    """A bool array as an integer whose bit ``k`` is the ``k``-th element in C order."""
+    return int.from_bytes(np.packbits(mask, axis=None, bitorder="little").tobytes(), "little")
 
 
 class DetectionIndex:
@@ -152,48 +182,79 @@ class DetectionIndex:
                     out[i, j] = inter / (outside + det_area[j])
         return out
 
-    def _best_shift(self, p: BoxedMask, j: int, radius: int) -> float:
-        """The best IoU with detection ``j`` of the prediction ``p`` moved by an integer shift within
-        ``radius``, found by hill-climbing from no shift over the 8-neighbourhood (IoU is unimodal
-        in the shift for the compact shapes we move). Pixels moved out of the frame count for
-        neither side."""
+    def _shift_frame(self, p: BoxedMask, radius: int) -> _ShiftFrame:
+        """What :meth:`_best_shift` needs of the prediction ``p`` for every detection it is aligned to."""
         r, (h, w) = radius, self.size
         y0, y1, x0, x1 = p.box
-        # The detection and the free pixels over the box grown by r, 0 outside the frame.
+        # The window: the box grown by r, 0 outside the frame.
         wy, wx, shape = y0 - r, x0 - r, (y1 - y0 + 2 * r, x1 - x0 + 2 * r)
         inside = (max(wy, 0), min(wy + shape[0], h), max(wx, 0), min(wx + shape[1], w))
         free = np.zeros(shape, bool)
         free[inside[0] - wy : inside[1] - wy, inside[2] - wx : inside[3] - wx] = self.free[
             inside[0] : inside[1], inside[2] : inside[3]
         ]
+        # The crop with the window's row length: shifted by dy rows and dx columns, it is that
+        # many bits shifted by dy * width + dx (no row runs into the next: dx + r < 2r + 1).
+        ch, cw = p.crop.shape
+        rows = np.zeros((ch, shape[1]), bool)
+        rows[:, :cw] = p.crop
+        return _ShiftFrame(wy, wx, shape, inside, _bits(rows), _bits(free))
+
+    def _best_shift(self, p: BoxedMask, j: int, radius: int, frame: _ShiftFrame | None = None) -> float:
+        """The best IoU with detection ``j`` of the prediction ``p`` moved by an integer shift within
+        ``radius``, found by hill-climbing from no shift over the 8-neighbourhood (IoU is unimodal
+        in the shift for the compact shapes we move). Pixels moved out of the frame count for
+        neither side.
+
+        The masks are counted as bits of Python integers (AND and ``int.bit_count``, exact): a
+        shift costs about a microsecond instead of the 5 of two numpy counts on the crop.
+        ``frame``: :meth:`_shift_frame` of ``p`` and ``radius``, made here when None.
+        """
+        r = radius
+        frame = frame or self._shift_frame(p, r)
+        wy, wx, shape, inside = frame.wy, frame.wx, frame.shape, frame.inside
         det, d = np.zeros(shape, bool), self.masks[j]
         hit = overlap(inside, d.box)
         if hit is None:
             return 0.0
         det[hit[0].start - wy : hit[0].stop - wy, hit[1].start - wx : hit[1].stop - wx] = d.within(hit)
-        ch, cw = p.crop.shape
-
-        def iou(dy: int, dx: int) -> float:
-            at = (slice(dy + r, dy + r + ch), slice(dx + r, dx + r + cw))
-            inter = np.count_nonzero(p.crop & det[at])
-            return inter / (np.count_nonzero(p.crop & free[at]) + d.area) if inter else 0.0
-
-        pos, best = (0, 0), iou(0, 0)
+        det_bits, free_bits, crop_bits, width, area = _bits(det), frame.free, frame.crop, shape[1], d.area
+        # The crop shifted by (dy, dx) is crop_bits << ((dy + r) * width + dx + r).
+        at = crop_bits << (r * width + r)
+        inter = (at & det_bits).bit_count()
+        best = inter / ((at & free_bits).bit_count() + area) if inter else 0.0
+        pos = (0, 0)
         seen = {pos}
         while True:
             step = None
-            for dy in (-1, 0, 1):
-                for dx in (-1, 0, 1):
-                    cand = (pos[0] + dy, pos[1] + dx)
-                    if cand in seen or max(abs(cand[0]), abs(cand[1])) > radius:
-                        continue
-                    seen.add(cand)
-                    value = iou(*cand)
-                    if value > best:
-                        best, step = value, cand
+            for oy, ox in _NEIGHBOURS:
+                cand = cy, cx = pos[0] + oy, pos[1] + ox
+                if cand in seen or not (-r <= cy <= r and -r <= cx <= r):
+                    continue
+                seen.add(cand)
+                at = crop_bits << ((cy + r) * width + cx + r)
+                inter = (at & det_bits).bit_count()
+                if inter and (value := inter / ((at & free_bits).bit_count() + area)) > best:
+                    best, step = value, cand
             if step is None:
                 return best
             pos = step
+
+    def aligned_iou_with(self, pred: Sequence[BoxedMask], radius: int, j: int) -> float:
+        """The best occlusion-aware IoU with detection ``j`` of any of the predictions ``pred``, each
+        aligned by up to ``radius`` pixels: ``aligned_iou(pred, radius, only j)[:, j].max()``,
+        without scoring the other detections' pairs at all."""
+        b0, b1, b2, b3 = self.boxes[j].tolist()
+        best = 0.0
+        if not b0 < b1:
+            return best
+        for p in pred:
+            if p.box is None:
+                continue
+            y0, y1, x0, x1 = p.box
+            if y0 - radius < b1 and b0 < y1 + radius and x0 - radius < b3 and b2 < x1 + radius:
+                best = max(best, self._best_shift(p, j, radius))
+        return best
 
     def aligned_iou(
         self, pred: Sequence[BoxedMask], radius: int | Sequence[int], candidates: np.ndarray | None = None
@@ -212,8 +273,11 @@ class DetectionIndex:
         if n == 0 or m == 0:
             return out
         radii = [radius] * n if isinstance(radius, int) else list(radius)
-        for i, j in zip(*np.nonzero(self._near(pred, radii, candidates))):
-            out[i, j] = self._best_shift(pred[i], j, radii[i])
+        frame, last = None, -1
+        for i, j in zip(*np.nonzero(self._near(pred, radii, candidates))):  # row by row
+            if i != last:
+                frame, last = self._shift_frame(pred[i], radii[i]), i
+            out[i, j] = self._best_shift(pred[i], j, radii[i], frame)
         return out
 
     def _near(self, pred: Sequence[BoxedMask], grow: int | Sequence[int], candidates: np.ndarray | None) -> np.ndarray:

@@ -329,8 +329,7 @@ class MaskTracker:
             variants = boundary_variants(track.shape, cfg)
             for j in near:
                 moved = [variant.shifted(*(centroids[j] - track.shape_c)) for variant in variants]
-                only_j = np.broadcast_to(np.arange(len(index))[None, :] == j, (len(moved), len(index)))
-                iou = index.aligned_iou(moved, cfg.shape_align_radius, only_j)[:, j].max()
+                iou = index.aligned_iou_with(moved, cfg.shape_align_radius, j)
                 out[i, j] = iou * np.exp(-0.5 * (d[j] / sigma) ** 2)
         return out
 
