@@ -146,8 +146,15 @@ class TrackedSequence(Sequence[TrackedInstances]):
         items = self._frames[t]
         if not items:
             return TrackedInstances.empty(self.height, self.width)
+        # One zeroed stack with each crop written into it: the pages no crop touches are never
+        # written (the writers read the crops, not the frames), where np.stack of full masks
+        # wrote every byte twice.
+        masks = np.zeros((len(items), self.height, self.width), bool)
+        for k, (m, _, _, _) in enumerate(items):
+            if m.box is not None:
+                masks[k, m.box[0] : m.box[1], m.box[2] : m.box[3]] = m.crop
         return TrackedInstances(
-            masks=np.stack([m.full() for m, _, _, _ in items]),
+            masks=masks,
             track_ids=np.array([tid for _, tid, _, _ in items], dtype=np.int64),
             category_ids=np.array([cat for _, _, cat, _ in items], dtype=np.int64),
             scores=np.array([score for _, _, _, score in items], dtype=np.float32),
