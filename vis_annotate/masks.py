@@ -150,10 +150,17 @@ class BoxedMask:
 
     def runs(self) -> list[int]:
         """COCO uncompressed RLE counts of the full mask: lengths of alternating runs of 0s and 1s in
-        column-major order, starting with 0s (a 0-length run when the first pixel is set)."""
+        column-major order, starting with 0s (a 0-length run when the first pixel is set).
+
+        A new list each call, from the runs counted once per mask (the KITTI-MOTS and YouTube-VIS
+        writers both encode every mask)."""
+        return list(self._runs)
+
+    @cached_property
+    def _runs(self) -> tuple[int, ...]:
         h, w = self.size
         if self.box is None:
-            return [h * w]
+            return (h * w,)
         y0, y1, x0, x1 = self.box
         padded = np.zeros((x1 - x0, y1 - y0 + 2), np.int8)
         padded[:, 1:-1] = self.crop.T
@@ -163,7 +170,7 @@ class BoxedMask:
         joined = np.flatnonzero(change[1:] == change[:-1])
         change = np.delete(change, np.concatenate([joined, joined + 1]))
         end = [h * w] if not len(change) or change[-1] < h * w else []  # no 0-length run at the end
-        return np.diff(np.concatenate([[0], change, end])).tolist()
+        return tuple(np.diff(np.concatenate([[0], change, end])).tolist())
 
     def within(self, win: tuple[slice, slice]) -> np.ndarray:
         """The mask's pixels over the frame window ``win`` (inside this mask's box)."""
