@@ -107,10 +107,19 @@ class BoxedMask:
 
     def centroid(self) -> np.ndarray:
         """``[2]`` float64 centroid (x, y) in frame pixels; NaN when empty."""
+        return self._centroid.copy()
+
+    @cached_property
+    def _centroid(self) -> np.ndarray:
+        # The tracker asks for a detection's centroid several times (the shape cue, the track's
+        # observation): counted once. The coordinate sums are exact integers, so each mean is the
+        # same float64 as np.nonzero's coordinates averaged.
         if self.box is None:
             return np.array([np.nan, np.nan])
-        ys, xs = np.nonzero(self.crop)
-        return np.array([xs.mean() + self.box[2], ys.mean() + self.box[0]])
+        h, w = self.crop.shape
+        sx = int(self.crop.sum(axis=0) @ np.arange(w))
+        sy = int(self.crop.sum(axis=1) @ np.arange(h))
+        return np.array([sx / self.area + self.box[2], sy / self.area + self.box[0]])
 
     def shifted(self, dx: float, dy: float) -> BoxedMask:
         """The mask translated by (dx, dy) pixels (each rounded to an integer), cut at the frame's borders."""
@@ -144,7 +153,7 @@ class BoxedMask:
         if cy0 >= cy1 or cx0 >= cx1:
             return BoxedMask(None, np.zeros((0, 0), bool), self.size)
         window = crop[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0]
-        if window.shape == crop.shape and crop[[0, -1]].any(axis=1).all() and crop[:, [0, -1]].any(axis=0).all():
+        if window.shape == crop.shape and crop[0].any() and crop[-1].any() and crop[:, 0].any() and crop[:, -1].any():
             return BoxedMask((y0, y1, x0, x1), crop, self.size)  # still tight
         return BoxedMask.from_window(window, cy0, cx0, self.size)
 
