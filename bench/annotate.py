@@ -89,17 +89,31 @@ def flow_alone(input_dir: Path, preset: str) -> tuple[dict[str, tuple[float, flo
     return seconds, pairs
 
 
+def _children_cpu() -> float:
+    """CPU seconds of this process's children that have ended (the run's worker processes)."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def whole_run(data: Path, out: Path, preset: str, jobs: int) -> tuple[float, float, dict[str, float]]:
-    """Wall seconds of a fresh run, this process's CPU seconds (all of the run's with one job), and
-    the seconds of each stage summed over its sequences."""
+    """Wall seconds of a fresh run, its CPU seconds (this process's and, with several jobs, its
+    worker processes', start-up included: they are stopped after the run to be counted), and the
+    seconds of each stage summed over its sequences."""
     from vis_annotate.config import resolve_config
     from vis_annotate.run.runner import STATE, run
 
     shutil.rmtree(out, ignore_errors=True)
     cfg = resolve_config("folder", data / "input", out, detections=str(data / "detections.json"), dis_preset=preset)
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0, k0 = time.perf_counter(), time.process_time(), _children_cpu()
     summary = run(cfg, jobs=jobs, progress=False)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    if jobs > 1:
+        from joblib.externals.loky import get_reusable_executor
+
+        get_reusable_executor(reuse=True).shutdown(wait=True)  # joblib's workers, ended and reaped
+    cpu += _children_cpu() - k0
     if summary.failed:
         raise RuntimeError(f"sequences failed: {summary.failed}")
     stages: dict[str, float] = {}
@@ -115,7 +129,7 @@ def measure(data: Path, work: Path, preset: str, jobs: int) -> dict:
     frames = sum(len(list(d.glob("*.png"))) for d in (data / "input").iterdir())
     ways, pairs = flow_alone(data / "input", preset)
     serial, serial_cpu, stages = whole_run(data, work / "out-1", preset, 1)
-    parallel, _, _ = whole_run(data, work / f"out-{jobs}", preset, jobs)
+    parallel, parallel_cpu, _ = whole_run(data, work / f"out-{jobs}", preset, jobs)
     # Flow alone per frame pair, the fastest way; the run handles one more frame than pairs per sequence.
     best = min(ways, key=lambda way: ways[way][0])
     flow_per_frame = ways[best][0] / pairs
@@ -129,6 +143,7 @@ def measure(data: Path, work: Path, preset: str, jobs: int) -> dict:
         # CPU time moves less with other jobs' load than wall time: the run's against the floor's way.
         "flow CPU ms a pair": ways[best][1] / pairs * 1000,
         "run CPU ms a frame (1 job)": serial_cpu / frames * 1000,
+        f"run CPU ms a frame ({jobs} jobs)": parallel_cpu / frames * 1000,
         "stages": {k: frames / stages[k] if stages.get(k) else float("inf") for k in STAGES},
     }
 
