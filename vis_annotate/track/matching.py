@@ -5,12 +5,11 @@ order and their duplicate suppression.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
-from functools import cached_property
-
 import importlib.machinery
 import importlib.util
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import cv2
@@ -21,10 +20,10 @@ from vis_annotate.masks import BoxedMask, box_array, boxes_overlap, intersection
 __all__ = ["DetectionIndex", "match", "canonical_order", "suppress_duplicates"]
 
 
-def _load_linear_sum_assignment():
+def _load_linear_sum_assignment() -> Callable[..., tuple[np.ndarray, np.ndarray]]:
     """SciPy's ``linear_sum_assignment``, loaded from its own extension module.
 
-    ``scipy.optimize`` imports the whole package (linprog, linalg, ...) to give it: 0.25 s of CPU
+    ``scipy.optimize`` imports the whole package (linprog, linalg, ...) to give it: 0.23 s of CPU
     on a quiet 2-vCPU machine and 0.5 s under load, paid by every worker process of ``--jobs``
     (``docs/BENCHMARKS.md``). The function lives in the compiled ``scipy/optimize/_lsap``, which
     needs only numpy; loaded directly it takes under a millisecond, and a later ``import
