@@ -3,8 +3,10 @@
 For each DIS preset asked for, one measurement times DIS flow alone (forward + backward on frames
 already in memory, each of the ways in FLOOR_WAYS; the floor is the fastest), the whole run
 serially and the whole run with --jobs, and reports frames per second, the ratio of the whole
-run's time to the floor, and each stage's frames per second (from the serial run's per-stage
-timers; stages on other threads overlap).
+run's time to the floor, the CPU milliseconds a frame of both runs (the --jobs run's worker
+processes included, their start-up too: CPU time moves less than wall time with other users'
+load), and each stage's frames per second (from the serial run's per-stage timers; stages on
+other threads overlap).
 
 With --baseline DIR (a checkout of another version, e.g. `git worktree add /tmp/base main`), the
 same measurement runs on that version too, in a subprocess importing its code, alternating with
