@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 from scenes import Box, Scene, id_of
@@ -189,18 +186,6 @@ def test_assignment_is_optimal_where_greedy_is_not():
     # Pairs at or below tau never match, and ties go to the tie-break.
     assert match(np.array([[0.5, 0.2]]), 0.5) == ([], [])
     assert match(np.array([[0.7], [0.7]]), 0.5, tie_break=np.array([0.0, 1.0])) == ([1], [0])
-
-
-def test_the_assignment_is_scipys_without_importing_scipy_optimize():
-    """``match`` loads SciPy's compiled assignment directly: importing the runner (every worker
-    process of --jobs does) leaves out the rest of scipy.optimize, and the function is SciPy's own."""
-    code = (
-        "import sys; import vis_annotate.run.runner; from vis_annotate.track import matching; "
-        "print('scipy.optimize' in sys.modules); import scipy.optimize; "
-        "print(matching.linear_sum_assignment is scipy.optimize.linear_sum_assignment)"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.split() == ["False", "True"], out.stdout
 
 
 def test_output_masks_never_overlap_and_ids_unique():

@@ -5,46 +5,17 @@ order and their duplicate suppression.
 
 from __future__ import annotations
 
-import importlib.machinery
-import importlib.util
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from vis_annotate.masks import BoxedMask, box_array, boxes_overlap, intersection, iou_matrix, overlap
 
 __all__ = ["DetectionIndex", "match", "canonical_order", "suppress_duplicates"]
-
-
-def _load_linear_sum_assignment() -> Callable[..., tuple[np.ndarray, np.ndarray]]:
-    """SciPy's ``linear_sum_assignment``, loaded from its own extension module.
-
-    ``scipy.optimize`` imports the whole package (linprog, linalg, ...) to give it: 0.23 s of CPU
-    on a quiet 2-vCPU machine and 0.5 s under load, paid by every worker process of ``--jobs``
-    (``docs/BENCHMARKS.md``). The function lives in the compiled ``scipy/optimize/_lsap``, which
-    needs only numpy; loaded directly it takes under a millisecond, and a later ``import
-    scipy.optimize`` hands out this very function object (CPython loads an extension once). Where
-    the file is not found (another SciPy layout), the ordinary import.
-    """
-    spec = importlib.util.find_spec("scipy")  # finds the package without importing it
-    folders = spec.submodule_search_locations if spec is not None else None
-    for suffix in importlib.machinery.EXTENSION_SUFFIXES if folders else ():
-        path = Path(folders[0]) / "optimize" / f"_lsap{suffix}"
-        if path.is_file():
-            loader = importlib.machinery.ExtensionFileLoader("scipy.optimize._lsap", str(path))
-            module = importlib.util.module_from_spec(importlib.util.spec_from_loader(loader.name, loader))
-            loader.exec_module(module)
-            return module.linear_sum_assignment
-    from scipy.optimize import linear_sum_assignment
-
-    return linear_sum_assignment
-
-
-linear_sum_assignment = _load_linear_sum_assignment()
 
 
 def match(
