@@ -107,10 +107,19 @@ class BoxedMask:
 
     def centroid(self) -> np.ndarray:
         """``[2]`` float64 centroid (x, y) in frame pixels; NaN when empty."""
+        return self._centroid.copy()
+
+    @cached_property
+    def _centroid(self) -> np.ndarray:
+        # The tracker asks for a detection's centroid several times (the shape cue, the track's
+        # observation): counted once. The coordinate sums are exact integers, so each mean is the
+        # same float64 as np.nonzero's coordinates averaged.
         if self.box is None:
             return np.array([np.nan, np.nan])
-        ys, xs = np.nonzero(self.crop)
-        return np.array([xs.mean() + self.box[2], ys.mean() + self.box[0]])
+        h, w = self.crop.shape
+        sx = int(self.crop.sum(axis=0) @ np.arange(w))
+        sy = int(self.crop.sum(axis=1) @ np.arange(h))
+        return np.array([sx / self.area + self.box[2], sy / self.area + self.box[0]])
 
     def shifted(self, dx: float, dy: float) -> BoxedMask:
         """The mask translated by (dx, dy) pixels (each rounded to an integer), cut at the frame's borders."""
@@ -144,16 +153,23 @@ class BoxedMask:
         if cy0 >= cy1 or cx0 >= cx1:
             return BoxedMask(None, np.zeros((0, 0), bool), self.size)
         window = crop[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0]
-        if window.shape == crop.shape and crop[[0, -1]].any(axis=1).all() and crop[:, [0, -1]].any(axis=0).all():
+        if window.shape == crop.shape and crop[0].any() and crop[-1].any() and crop[:, 0].any() and crop[:, -1].any():
             return BoxedMask((y0, y1, x0, x1), crop, self.size)  # still tight
         return BoxedMask.from_window(window, cy0, cx0, self.size)
 
     def runs(self) -> list[int]:
         """COCO uncompressed RLE counts of the full mask: lengths of alternating runs of 0s and 1s in
-        column-major order, starting with 0s (a 0-length run when the first pixel is set)."""
+        column-major order, starting with 0s (a 0-length run when the first pixel is set).
+
+        A new list each call, from the runs counted once per mask (the KITTI-MOTS and YouTube-VIS
+        writers both encode every mask)."""
+        return list(self._runs)
+
+    @cached_property
+    def _runs(self) -> tuple[int, ...]:
         h, w = self.size
         if self.box is None:
-            return [h * w]
+            return (h * w,)
         y0, y1, x0, x1 = self.box
         padded = np.zeros((x1 - x0, y1 - y0 + 2), np.int8)
         padded[:, 1:-1] = self.crop.T
@@ -163,7 +179,7 @@ class BoxedMask:
         joined = np.flatnonzero(change[1:] == change[:-1])
         change = np.delete(change, np.concatenate([joined, joined + 1]))
         end = [h * w] if not len(change) or change[-1] < h * w else []  # no 0-length run at the end
-        return np.diff(np.concatenate([[0], change, end])).tolist()
+        return tuple(np.diff(np.concatenate([[0], change, end])).tolist())
 
     def within(self, win: tuple[slice, slice]) -> np.ndarray:
         """The mask's pixels over the frame window ``win`` (inside this mask's box)."""
