@@ -16,8 +16,9 @@ pixel the same depth, then median-scaled) is scored beside them: a model above i
 Side runs (``--side``, one seed) choose the defaults: (a) and (c) with both of the authors' masks
 on (``masks``: ``--auto-mask --forward-mask``) or both off (``nomask``), with the authors'
 balance of the terms (``authors``: ``--objective authors``), and with the paper's learned height
-prior (``learned``: ``--object-height learned``; it matters to (b) and (c) only, so side it with
-``--side-variants b,c``). Runs go ``--jobs`` at a time, each with ``--threads``
+prior (``learned``: ``--object-height learned``) and without the stillness prior (``nostill``:
+``--stillness-weight 0``, the paper's objective); these two matter to (b) and (c) only, so side
+them with ``--side-variants b,c``. Runs go ``--jobs`` at a time, each with ``--threads``
 torch threads; finished runs and their scores are kept under ``--out`` and reused. A larger
 ``--steps`` on the same ``--out`` continues each run from its last checkpoint (with the learning
 rate its schedule has reached: halved at the end of each run's budget) and scores it again.
@@ -49,6 +50,7 @@ SIDE = {
     "nomask": ("authors' masks off", ["--no-auto-mask", "--no-forward-mask"]),
     "authors": ("authors' balance", ["--objective", "authors"]),
     "learned": ("learned p_h", ["--object-height", "learned"]),
+    "nostill": ("no L_m", ["--stillness-weight", "0"]),
 }
 #: The paper's Table (KITTI Eigen, DispResNet, with geometric consistency): abs_rel all / bg / obj.
 PAPER = {"a": (0.137, 0.124, 0.309), "b": (0.146, 0.131, 0.362), "c": (0.124, 0.119, 0.178)}

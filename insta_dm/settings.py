@@ -79,8 +79,8 @@ class ObjectiveConfig:
             ``"paper"``: ``L_p`` and ``L_g`` the masked means over the four directed views,
             ``1 - SSIM``, squared smoothness (the paper's text); ``"authors"``: the released code's
             reduction, ``L_p`` and ``L_g`` the sums of the four directed views' means,
-            ``(1 - SSIM) / 2``, L1 smoothness summed over the three frames (``L_t`` and ``L_h``
-            are the same in both).
+            ``(1 - SSIM) / 2``, L1 smoothness summed over the three frames (``L_t``, ``L_h`` and
+            ``L_m`` are the same in both).
         auto_mask: the authors' auto-mask (their ``--with-auto-mask``): a pixel counts only where
             the synthesised view matches the target better (mean L1) than the unwarped source does,
             which drops what moves with the camera and textureless regions. Off by default: from
