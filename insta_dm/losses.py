@@ -1,6 +1,6 @@
-"""The loss terms of the paper ("Training loss"), as pure functions on tensors.
+"""The loss terms of the paper ("Training loss"), and the stillness prior, as pure functions on tensors.
 
-``L = lambda_p L_p + lambda_g L_g + lambda_s L_s + lambda_t L_t + lambda_h L_h``:
+``L = lambda_p L_p + lambda_g L_g + lambda_s L_s + lambda_t L_t + lambda_h L_h + lambda_m L_m``:
 
 * :func:`photometric_error`: ``(1 - gamma) |I - I_hat|_1 + gamma (1 - SSIM(I, I_hat))``, gamma = 0.85,
   weighted by ``V = (1 - D_diff) * M_hat`` into ``L_p`` with :func:`masked_mean`.
@@ -9,8 +9,8 @@
 * :func:`translation_prior_loss`: ``L_t``, the norm difference plus a cosine term between the
   displacement the predicted motion gives the object's centroid (:func:`object_displacement`) and
   the mean 3D shift of the object's points (:func:`translation_prior`).
-* :func:`stillness_loss`: ``L_m`` (not the paper's; off by default), each object's displacement
-  over its distance, so that an object moves only where the images ask it to.
+* :func:`stillness_loss`: ``L_m`` (not the paper's; ``--stillness-weight 0`` turns it off), each
+  object's displacement over its distance, so that an object moves only where the images ask it to.
 * :func:`height_prior_loss`: ``L_h``, an object's mean depth against ``f_y p_h / h``, over the image's
   detached mean depth.
 

@@ -295,15 +295,15 @@ class InstaDM(nn.Module):
         """
         cfg = self.config
         n_views, N = v["dst_masks"].shape[:2]
-        zero = src_depth.new_zeros(())
+        no_priors = dict.fromkeys(("translation", "stillness"), src_depth.new_zeros(()))
         if not cfg.instances or N == 0:
-            return InstancePixels.none(src_depth), _ObjectMotions.none(src_depth), {"translation": zero, "stillness": zero}
+            return InstancePixels.none(src_depth), _ObjectMotions.none(src_depth), no_priors
         K = v["K"]
         if motions is None:
             motions = self._object_motions(v, dst_depth, T_s_d, fw, autocast)
         owner, slot = motions.owner, motions.slot
         if owner.numel() == 0:
-            return InstancePixels.none(src_depth), motions, {"translation": zero, "stillness": zero}
+            return InstancePixels.none(src_depth), motions, no_priors
         if cfg.object_warp == "forward":
             # The paper: the intermediate view (the source forward-projected by ego-motion) is
             # inverse-warped with the destination depth and the object's motion.
