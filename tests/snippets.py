@@ -1,8 +1,21 @@
-"""Hand-built training batches for the objective's tests: random frames, rectangular instances."""
+"""Hand-built inputs for the objective's tests: training batches of random frames with rectangular
+instances, and rigid motions."""
 
 from __future__ import annotations
 
+import math
+
 import torch
+
+from insta_dm.geometry import pose_vec_to_mat
+
+
+def yaw_about(point: torch.Tensor, degrees: float) -> torch.Tensor:
+    """``[1, 4, 4]`` float64 a yaw about ``point`` ``[3]`` (camera coordinates): ``X -> R (X - c) + c``."""
+    R = pose_vec_to_mat(torch.tensor([[0, 0, 0, 0, math.radians(degrees), 0]], dtype=torch.float64))[0, :3, :3]
+    T = torch.eye(4, dtype=torch.float64)
+    T[:3, :3], T[:3, 3] = R, point.to(torch.float64) - R @ point.to(torch.float64)
+    return T[None]
 
 
 def snippet_batch(

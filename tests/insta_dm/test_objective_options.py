@@ -9,7 +9,7 @@ import math
 import pytest
 import torch
 from click.testing import CliRunner
-from snippets import snippet_batch
+from snippets import snippet_batch, yaw_about
 
 from insta_dm.geometry import pose_vec_to_mat
 from insta_dm.losses import edge_aware_smoothness, object_displacement, photometric_error, ssim, translation_prior_loss
@@ -105,18 +105,9 @@ def test_authors_balance_in_a_step_uses_l1_smoothness_over_three_frames():
 # ---- item 4: L_t on the object's displacement -------------------------------------------------
 
 
-def _rotation_about(point: torch.Tensor, yaw_deg: float) -> torch.Tensor:
-    """``[1, 4, 4]`` a yaw about ``point`` (camera coordinates): ``X -> R (X - c) + c``."""
-    R = pose_vec_to_mat(torch.tensor([[0, 0, 0, 0, math.radians(yaw_deg), 0]], dtype=torch.float64))[0, :3, :3]
-    T = torch.eye(4, dtype=torch.float64)
-    T[:3, :3] = R
-    T[:3, 3] = point - R @ point
-    return T[None]
-
-
 def test_a_rotation_about_the_objects_centroid_costs_nothing():
     centroid = torch.tensor([0.0, 0.0, 15.0], dtype=torch.float64)
-    T = _rotation_about(centroid, 5.0)
+    T = yaw_about(centroid, 5.0)
     assert float(T[0, :3, 3].norm()) == pytest.approx(2 * 15 * math.sin(math.radians(2.5)), abs=1e-9)  # 1.31 m
     displacement = object_displacement(T, centroid[None])
     assert displacement.abs().max() < 1e-12

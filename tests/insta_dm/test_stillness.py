@@ -3,11 +3,9 @@ its centroid over the centroid's distance, so that a parked car's parallax is le
 
 from __future__ import annotations
 
-import math
-
 import pytest
 import torch
-from snippets import snippet_batch
+from snippets import snippet_batch, yaw_about
 
 from insta_dm.geometry import pose_vec_to_mat
 from insta_dm.losses import object_displacement, stillness_loss
@@ -15,13 +13,6 @@ from insta_dm.model import InstaDM, LossWeights, ObjectiveConfig
 from insta_dm.models import build_depth_net, build_pose_net
 
 VALID = torch.ones(1, dtype=torch.bool)
-
-
-def _yaw_about(point: torch.Tensor, degrees: float) -> torch.Tensor:
-    R = pose_vec_to_mat(torch.tensor([[0, 0, 0, 0, math.radians(degrees), 0]], dtype=torch.float64))[0, :3, :3]
-    T = torch.eye(4, dtype=torch.float64)
-    T[:3, :3], T[:3, 3] = R, point - R @ point
-    return T[None]
 
 
 def test_a_translation_costs_its_length_over_the_distance():
@@ -33,7 +24,7 @@ def test_a_translation_costs_its_length_over_the_distance():
 
 def test_a_rotation_about_the_centroid_and_no_motion_cost_nothing():
     centroid = torch.tensor([[1.0, 0.5, 15.0]], dtype=torch.float64)
-    turned = _yaw_about(centroid[0], 5.0)  # its translation column is 1.3 m long
+    turned = yaw_about(centroid[0], 5.0)  # its translation column is 1.3 m long
     assert float(stillness_loss(object_displacement(turned, centroid), centroid, VALID)) == pytest.approx(0, abs=1e-12)
     identity = torch.eye(4, dtype=torch.float64)[None]
     assert float(stillness_loss(object_displacement(identity, centroid), centroid, VALID)) == 0

@@ -244,17 +244,8 @@ class DetectionIndex:
         """The best occlusion-aware IoU with detection ``j`` of any of the predictions ``pred``, each
         aligned by up to ``radius`` pixels: ``aligned_iou(pred, radius, only j)[:, j].max()``,
         without scoring the other detections' pairs at all."""
-        b0, b1, b2, b3 = self.boxes[j].tolist()
-        best = 0.0
-        if not b0 < b1:
-            return best
-        for p in pred:
-            if p.box is None:
-                continue
-            y0, y1, x0, x1 = p.box
-            if y0 - radius < b1 and b0 < y1 + radius and x0 - radius < b3 and b2 < x1 + radius:
-                best = max(best, self._best_shift(p, j, radius))
-        return best
+        near = boxes_overlap(box_array(pred), self.boxes[j : j + 1], radius)[:, 0]
+        return max((self._best_shift(p, j, radius) for p, ok in zip(pred, near) if ok), default=0.0)
 
     def aligned_iou(
         self, pred: Sequence[BoxedMask], radius: int | Sequence[int], candidates: np.ndarray | None = None
