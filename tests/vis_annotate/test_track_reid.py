@@ -104,7 +104,8 @@ def ids_of(scene: HiddenScene, tracked, i: int) -> dict[int, int | None]:
     return out
 
 
-REID = {"reid_similarity": 0.8, "max_lost_hidden": 30}
+REID = {"reid_similarity": 0.8, "reid_gate": 2.0, "max_lost_hidden": 30}
+OFF = {"reid_similarity": 1.0, "max_lost_hidden": 10}  # the defaults before CODE_VERSION 6
 HIDDEN = HiddenScene(movers=[(RED, mover_x, 0)])
 
 
@@ -119,12 +120,13 @@ def test_the_scene_hides_the_car_longer_than_max_lost():
 @pytest.mark.parametrize(
     "settings, one_id",
     [
-        ({}, False),
+        (OFF, False),
+        ({}, True),
         (REID, True),
         ({**REID, "reid_similarity": 1.0}, True),  # kept alive, the shape cue finds it coming out
         ({**REID, "max_lost_hidden": 10}, False),  # re-identification on, the track died first
     ],
-    ids=["defaults", "re-id and hidden life", "hidden life alone", "re-id alone"],
+    ids=["off", "defaults", "re-id and hidden life", "hidden life alone", "re-id alone"],
 )
 def test_car_hidden_longer_than_max_lost_keeps_its_id_only_with_reid(settings, one_id):
     scene = HIDDEN

@@ -90,7 +90,10 @@ class TrackerConfig:
             last view (a car passing behind a parked car, for longer than ``max_lost`` frames when
             it moves slowly relative to the camera) stays alive up to this many frames; a track
             that left the frame or was simply missed keeps ``max_lost`` (a longer life there only
-            offers wrong links). At most ``max_lost``: off.
+            offers wrong links). At most ``max_lost``: off. 30, with ``reid_similarity`` 0.7 and
+            ``reid_gate`` 1 at 16 ``colour_levels``: +0.002 / +0.003 AssA on the driving /
+            driving-dense tuning seeds, +0.012 / +0.009 on the held-out ones (docs/BENCHMARKS.md);
+            alone (without re-identification) it cost AssA with the coarse histograms of before.
         hidden_fraction: a lost track is hidden when at least this share of its flow-carried mask
             falls on detections whose bottom edge is lower in the image than its own (nearer, on
             a ground plane seen from above it).
@@ -102,20 +105,36 @@ class TrackerConfig:
             the frames (``image`` of :meth:`MaskTracker.update`). A track kept alive past
             ``max_lost`` because it is hidden links by its motion cues too, but only to a detection
             of its colours: its predictions have drifted for so long that they would fit whatever
-            comes out from behind the occluder. 1: off.
+            comes out from behind the occluder. 0.7: at 16 ``colour_levels`` the next view of a car
+            and one 5 frames later score above 0.7 in 90 % of the cases, its nearest neighbour's
+            view below 0.66-0.75 in 90 % (far cars beside another, driving tuning sets); 0.6 and
+            0.8 about the same. 1: off.
         reid_gate: ... within this many object sizes (the longer box side of the lost track's
             shape) of where the lost track's velocity or the flow carried it. Only a track hidden
             by a nearer detection since its last view (``hidden_fraction``) is looked for: one
-            lost by misses is the motion cues' to find, one that left the frame is gone.
+            lost by misses is the motion cues' to find, one that left the frame is gone. 1: 1.5
+            about the same, 2 lets a young track near the expected place but beside it (a
+            neighbour) in.
         reid_young: ... while the young track has at most this many views (its first views at an
             occluder's edge are slivers whose colours say little).
         colour_weight: the assignment maximises each pair's affinity times the colour similarity
             of track and detection to this power (which pairs may link is still decided by the
             affinity): between two neighbouring cars whose motion cues fit either about as well
-            (the ids of far cars in dense traffic swap), the colours decide. 2: +0.015 / +0.009
-            AssA on the driving / driving-dense tuning seeds, more than 1, 4 or 8
-            (docs/BENCHMARKS.md). Needs the frames (``image`` of :meth:`MaskTracker.update`);
-            without them, or at 0, off.
+            (the ids of far cars in dense traffic swap), the colours decide. 8 at 16
+            ``colour_levels``: +0.002 / +0.014 AssA on the driving / driving-dense tuning seeds
+            over 2 at 4 levels (itself +0.015 / +0.009 over none), more than 4 or 16
+            (docs/BENCHMARKS.md): a finer histogram's similarities of one car's views are lower
+            (median 0.90 against 0.98), of neighbours lower still, and a higher power keeps the
+            colours deciding. Needs the frames (``image`` of :meth:`MaskTracker.update`); without
+            them, or at 0, off.
+        colour_levels: levels per RGB channel of the colour histograms (``colour_levels**3``
+            joint bins) that ``colour_weight`` and ``reid_similarity`` compare. 4 puts the greys,
+            blacks and glass of cars in a few bins; finer ones tell them apart: a far car's next
+            view scores above its nearest neighbour's (within 2 sizes) in 94-96 % of the cases at
+            4 levels, 98-99 % at 16 (the four driving tuning sets), more than any grid of mean
+            colours or gradient histograms over the mask's box tried (docs/BENCHMARKS.md). 16,
+            with ``colour_weight`` 8: +0.002 / +0.014 AssA on the driving / driving-dense tuning
+            seeds; 8 levels +0.000 / +0.009. A track holds a ``levels**3`` histogram (16: 32 KiB).
         fill_min_visible: a filled mask (a gap's or an extension's) of which the observed masks
             of its frame (and larger filled ones) leave less than this share is not written: the
             object is behind a nearer one there, and what is left of the fill beside the occluder
@@ -158,16 +177,17 @@ class TrackerConfig:
     merge_iou: float = _setting(
         0.5, "IoU above which a lost track joins the track that took its detection", low=0.0, high=1.0
     )
-    max_lost_hidden: int = _setting(10, "frames a lost track hidden by a nearer detection may stay lost", low=0)
+    max_lost_hidden: int = _setting(30, "frames a lost track hidden by a nearer detection may stay lost", low=0)
     hidden_fraction: float = _setting(
         0.5, "share of a lost track's prediction on nearer detections that makes it hidden", low=0.0, high=1.0
     )
     reid_similarity: float = _setting(
-        1.0, "colour similarity above which a young track joins a lost one (1: off)", low=0.0, high=1.0
+        0.7, "colour similarity above which a young track joins a lost one (1: off)", low=0.0, high=1.0
     )
-    reid_gate: float = _setting(2.0, "object sizes from its expected place a re-identified track may be", low=0.0)
+    reid_gate: float = _setting(1.0, "object sizes from its expected place a re-identified track may be", low=0.0)
     reid_young: int = _setting(3, "views up to which a new track may be re-identified", low=1)
-    colour_weight: float = _setting(2.0, "power of the colour similarity in the assignment's score (0: off)", low=0.0)
+    colour_weight: float = _setting(8.0, "power of the colour similarity in the assignment's score (0: off)", low=0.0)
+    colour_levels: int = _setting(16, "levels per RGB channel of the colour histograms", low=2, high=16)
     fill_min_visible: float = _setting(
         0.5, "share of a filled mask left visible below which it is not written", low=0.0, high=1.0
     )

@@ -71,7 +71,7 @@ class Track:
             ``shape_frame``, and ``shape_c`` its centroid.
         velocity: ``[2]`` (x, y) pixels per frame, None until known.
         confirmed: velocity updates from two whole observations (not from the flow).
-        colours: ``[BINS**3]`` colour histogram of its views
+        colours: ``[colour_levels**3]`` colour histogram of its views
             (:func:`~vis_annotate.track.appearance.colour_histogram`, a running mean), None while
             no frame was given.
         hidden_frame: the last frame it was lost in with its prediction behind a nearer detection

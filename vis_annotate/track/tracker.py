@@ -63,8 +63,10 @@ _REID_MIN_AREA = 30
 #: makes the stage's output differ, so that sequences made before are annotated again on resume.
 # 3: the colours in the assignment's score (colour_weight 2); 4: the review list's repeats of a
 # place at half doubt; 5: tracks extended a frame past their ends (extend_frames 1), filled masks
-# mostly hidden by nearer ones not written (fill_min_visible 0.5).
-CODE_VERSION = 5
+# mostly hidden by nearer ones not written (fill_min_visible 0.5); 6: colour histograms of 16 levels a
+# channel (colour_levels 16, colour_weight 8), hidden tracks re-identified by them (reid_similarity 0.7,
+# reid_gate 1, max_lost_hidden 30).
+CODE_VERSION = 6
 
 
 @dataclass(frozen=True)
@@ -142,7 +144,7 @@ class MaskTracker:
         cfg = self.config
         reid = image is not None and cfg.reid_similarity < 1.0
         seen = image is not None and (reid or cfg.colour_weight > 0)
-        colours = [colour_histogram(image, m) if seen else None for m in dets.masks]
+        colours = [colour_histogram(image, m, cfg.colour_levels) if seen else None for m in dets.masks]
         affinity, flow_iou = self._affinity(index, groups, valid)
         if reid:
             self._veto_colours(affinity, colours)
@@ -341,11 +343,13 @@ class MaskTracker:
         w = self.config.colour_weight
         if w <= 0 or not any(c is not None for c in colours):
             return None
+        # Summed over each detection's non-zero bins only: a far car fills a few dozen of 4096.
+        support = [None if c is None else np.flatnonzero(c) for c in colours]
         out = affinity.copy()
         for i, j in zip(*np.nonzero(affinity)):
             a, b = self._tracks[i].colours, colours[j]
             if a is not None and b is not None:
-                out[i, j] *= similarity(a, b) ** w
+                out[i, j] *= similarity(a, b, support[j]) ** w
         return out
 
     def _assign(self, affinity: np.ndarray, preference: np.ndarray | None = None) -> tuple[list[int], list[int]]:

@@ -1,0 +1,96 @@
+"""The colour histograms' levels (``colour_levels``): finer bins tell apart the greys four levels a
+channel put together, in the histogram and in the tracker's assignment, and the histogram does
+not change with the object's size."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vis_annotate.instances import Detections
+from vis_annotate.masks import BoxedMask
+from vis_annotate.track import TrackerConfig, track_sequence
+from vis_annotate.track.appearance import colour_histogram, similarity
+
+CAR = 3
+H, W = 120, 320
+# Two greys of car paint 4 levels a channel put in one bin (80 // 64 == 120 // 64), 16 levels not.
+DARK, MID = (80, 82, 86), (120, 122, 126)
+GLASS = (45, 52, 62)
+
+
+def car_image(height: int, width: int, paint: tuple[int, int, int]) -> tuple[np.ndarray, BoxedMask]:
+    """A ``height x width`` car on a dark background: glass in its top third, paint below; the
+    frame is ``[height + 4, width + 4, 3]``."""
+    image = np.full((height + 4, width + 4, 3), 10, np.uint8)
+    image[2 : 2 + height, 2 : 2 + width] = paint
+    image[2 : 2 + height // 3, 2 + width // 6 : 2 + width - width // 6] = GLASS
+    mask = np.zeros(image.shape[:2], bool)
+    mask[2 : 2 + height, 2 : 2 + width] = True
+    return image, BoxedMask.of(mask)
+
+
+def test_four_levels_are_the_top_two_bits_of_each_channel():
+    # The default's bins are those of before colour_levels (value >> 6): same histograms, same tracks.
+    image = np.array([[[63, 64, 191], [192, 255, 0]]], np.uint8)
+    hist = colour_histogram(image, BoxedMask.of(np.ones((1, 2), bool)))
+    assert hist.shape == (64,)
+    assert np.flatnonzero(hist).tolist() == [(0 * 4 + 1) * 4 + 2, (3 * 4 + 3) * 4 + 0]
+
+
+@pytest.mark.parametrize("levels, same", [(4, True), (8, False), (16, False)])
+def test_finer_levels_tell_apart_greys_four_levels_put_together(levels, same):
+    dark, mask = car_image(12, 24, DARK)
+    mid, _ = car_image(12, 24, MID)
+    a, b = colour_histogram(dark, mask, levels), colour_histogram(mid, mask, levels)
+    assert a.shape == (levels**3,) and a.sum() == pytest.approx(1.0)
+    # The glass (4 x 16 of the 12 x 24 pixels) is in one bin in both; the paint is in one bin or two.
+    glass = 4 * 16 / (12 * 24)
+    assert similarity(a, b) == pytest.approx(1.0 if same else glass), similarity(a, b)
+
+
+@pytest.mark.parametrize("levels", [4, 16])
+def test_the_histogram_does_not_change_with_the_objects_size(levels):
+    far, far_mask = car_image(12, 24, MID)
+    near, near_mask = car_image(48, 96, MID)  # four times as large, the same layout
+    a, b = colour_histogram(far, far_mask, levels), colour_histogram(near, near_mask, levels)
+    assert similarity(a, b) == pytest.approx(1.0)
+
+
+def test_similarity_over_the_support_is_the_whole_sum():
+    rng = np.random.default_rng(0)
+    a = rng.random(4096)
+    b = np.where(rng.random(4096) < 0.01, rng.random(4096), 0.0)  # a far car: a few dozen bins
+    a, b = a / a.sum(), b / b.sum()
+    assert similarity(a, b, np.flatnonzero(b)) == pytest.approx(similarity(a, b))
+    assert similarity(a, b, np.flatnonzero(b)) == pytest.approx(np.sqrt(a * b).sum())
+
+
+@pytest.mark.parametrize("levels", [1, 17])
+def test_colour_levels_out_of_range_is_an_error(levels):
+    with pytest.raises(ValueError, match="colour_levels"):
+        TrackerConfig(colour_levels=levels)
+
+
+@pytest.mark.parametrize("levels, swapped", [(4, True), (16, False)])
+def test_two_grey_cars_whose_motion_fits_either_keep_their_ids_with_finer_levels(levels, swapped):
+    # A dark grey car above a mid grey one; a frame later they have traded places (the flow missed
+    # both): each track's old place fits the other car exactly, its shape moved 12 px its own car.
+    # At 4 levels their histograms are one (the colours cannot decide), at 16 they differ.
+    def frame(dark_rows: slice, mid_rows: slice) -> tuple[Detections, np.ndarray]:
+        masks = np.zeros((2, H, W), bool)
+        masks[0, dark_rows, 100:120] = masks[1, mid_rows, 100:120] = True
+        image = np.full((H, W, 3), 200, np.uint8)
+        image[masks[0]], image[masks[1]] = DARK, MID
+        return Detections(masks, np.full(2, CAR, np.int64), np.full(2, 0.9, np.float32)), image
+
+    (d0, i0), (d1, i1) = frame(slice(50, 62), slice(62, 74)), frame(slice(62, 74), slice(50, 62))
+    zero = np.zeros((H, W, 2), np.float32)
+    config = TrackerConfig(colour_levels=levels)
+    tracked = track_sequence([d0, d1], [(zero, zero, None)], config, images=[i0, i1])
+
+    def id_at(t: int, mask: np.ndarray) -> int:
+        return next(int(k) for m, k in zip(tracked[t].masks, tracked[t].track_ids) if (m & mask).sum())
+
+    dark_ids = id_at(0, d0.masks[0]), id_at(1, d1.masks[0])
+    assert (dark_ids[0] != dark_ids[1]) is swapped, dark_ids
