@@ -107,14 +107,16 @@ class TrackerConfig:
             of its colours: its predictions have drifted for so long that they would fit whatever
             comes out from behind the occluder. 0.7: at 16 ``colour_levels`` the next view of a car
             and one 5 frames later score above 0.7 in 90 % of the cases, its nearest neighbour's
-            view below 0.66-0.75 in 90 % (far cars beside another, driving tuning sets); 0.6 and
-            0.8 about the same. 1: off.
+            view below 0.66-0.77 in 90 % (far cars beside another, driving tuning sets); 0.6 and
+            0.8 about the same. What helps on the driving sets is the veto on long-hidden tracks:
+            the joins are few (8 on the two driving-dense tuning seeds, 3 of them right) and
+            ``reid_gate`` 0, which leaves only the veto, scores the same (docs/BENCHMARKS.md).
+            1: off.
         reid_gate: ... within this many object sizes (the longer box side of the lost track's
             shape) of where the lost track's velocity or the flow carried it. Only a track hidden
             by a nearer detection since its last view (``hidden_fraction``) is looked for: one
             lost by misses is the motion cues' to find, one that left the frame is gone. 1: 1.5
-            about the same, 2 lets a young track near the expected place but beside it (a
-            neighbour) in.
+            about the same, 2 cost driving AssA (-0.002 at ``colour_weight`` 4).
         reid_young: ... while the young track has at most this many views (its first views at an
             occluder's edge are slivers whose colours say little).
         colour_weight: the assignment maximises each pair's affinity times the colour similarity
@@ -130,7 +132,7 @@ class TrackerConfig:
         colour_levels: levels per RGB channel of the colour histograms (``colour_levels**3``
             joint bins) that ``colour_weight`` and ``reid_similarity`` compare. 4 puts the greys,
             blacks and glass of cars in a few bins; finer ones tell them apart: a far car's next
-            view scores above its nearest neighbour's (within 2 sizes) in 94-96 % of the cases at
+            view scores above its nearest neighbour's (within 2 sizes) in 93-96 % of the cases at
             4 levels, 98-99 % at 16 (the four driving tuning sets), more than any grid of mean
             colours or gradient histograms over the mask's box tried (docs/BENCHMARKS.md). 16,
             with ``colour_weight`` 8: +0.002 / +0.014 AssA on the driving / driving-dense tuning
