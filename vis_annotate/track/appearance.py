@@ -6,7 +6,7 @@ second) comes back somewhere its motion does not put it precisely, often at anot
 neighbouring far cars may fit each other's motion cues about as well as their own. An object's
 colours do not change with its size or position, so a track keeps the colour histogram of its
 whole views (:func:`colour_histogram`, averaged), and the assignment and the re-identification
-compare it with a detection's (:func:`similarity`, :func:`similarities`). No trained weights.
+compare it with a detection's (:func:`similarity`). No trained weights.
 
 Why a histogram and not a descriptor with spatial layout: checked against the ground truth on the
 synthetic driving scenes (docs/BENCHMARKS.md, "An appearance descriptor of the masked crop"), a
