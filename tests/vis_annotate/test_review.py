@@ -119,9 +119,10 @@ def test_short_track_under_its_final_id():
     assert info[2].observed == (0, 1, 2) and info[2].category_id == PERSON
     entry = only(review, "short_track")
     assert [e["kind"] for e in review] == ["short_track"]
-    # Seen in frames 0-2 and written a frame past its last view (extend_frames 1): 4 frames long.
-    assert (entry["track"], entry["frame"], entry["detail"]) == (2, 0, {"frames": 4})
-    assert entry["doubt"] == pytest.approx((5 - 4) / 5)
+    # Seen in frames 0-2 and written a frame past its last view (extend_frames 1), which does not count.
+    assert info[2].interpolated == (3,)
+    assert (entry["track"], entry["frame"], entry["detail"]) == (2, 0, {"frames": 3})
+    assert entry["doubt"] == pytest.approx((5 - 3) / 5)
 
 
 def test_interpolated_span():
@@ -202,7 +203,9 @@ def test_a_run_writes_each_sequence_review_list(tmp_path):
             where = track["interpolated"] if entry["kind"] == "interpolated" else track["frames"]
             assert entry["frame"] in where, entry
             if entry["kind"] == "short_track":
-                assert entry["detail"]["frames"] == len(track["frames"]) + len(track["interpolated"])
+                first, last = track["frames"][0], track["frames"][-1]
+                inside = [t for t in track["interpolated"] if first <= t <= last]
+                assert entry["detail"]["frames"] == len(track["frames"]) + len(inside)
             kinds.add(entry["kind"])
     assert len(kinds) >= 3, kinds  # the noisy preset plants several kinds of doubt
 

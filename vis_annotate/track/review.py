@@ -20,9 +20,10 @@ best competing affinity, ``f``: the flow cue's score, ``tau`` the link threshold
 - ``flow_disagrees``: a link the paper's rule would not have made, ``f <= tau``: the mask warped
   by the flow misses the detection, and a motion cue linked them (the flow or the link is wrong,
   and the flow is written to the dataset either way). Doubt ``1 - f / tau``.
-- ``short_track``: a written track fewer than ``few_frames`` frames long (``L`` frames, observed
-  or interpolated; the threshold is at most the sequence's length). Doubt
-  ``(few - L) / few``.
+- ``short_track``: a written track fewer than ``few_frames`` frames long (``L`` frames from its
+  first observation to its last, observed or filled; the frames it is extended past its ends,
+  ``extend_frames``, do not count: they are guesses, and would make every track of three views
+  five long; the threshold is at most the sequence's length). Doubt ``(few - L) / few``.
 - ``interpolated``: each gap between two observations of a track in which interpolated masks were
   written. Doubt ``gap / max_lost`` (``gap`` frames; the longest gap the tracker bridges is
   ``max_lost``), at the gap's first written frame.
@@ -291,11 +292,12 @@ def _link_entries(track: int, links: Sequence[Link], config: TrackerConfig, rule
 
 
 def _short_track(info: TrackInfo, few: int) -> list[tuple]:
-    frames = sorted(info.observed + info.interpolated)
+    first, last = info.observed[0], info.observed[-1]
+    frames = [t for t in sorted(info.observed + info.interpolated) if first <= t <= last]
     if len(frames) >= few:
         return []
-    message = f"{len(frames)} frames long (frames {frames[0]}-{frames[-1]})"
-    return [_entry("short_track", info.track_id, frames[0], (few - len(frames)) / few, message, frames=len(frames))]
+    message = f"{len(frames)} frames long (frames {first}-{last})"
+    return [_entry("short_track", info.track_id, first, (few - len(frames)) / few, message, frames=len(frames))]
 
 
 def _interpolated(info: TrackInfo, max_lost: int) -> list[tuple]:

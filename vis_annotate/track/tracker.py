@@ -63,8 +63,9 @@ _REID_MIN_AREA = 30
 #: makes the stage's output differ, so that sequences made before are annotated again on resume.
 # 3: the colours in the assignment's score (colour_weight 2); 4: the review list's repeats of a
 # place at half doubt; 5: tracks extended a frame past their ends (extend_frames 1), filled masks
-# mostly hidden by nearer ones not written (fill_min_visible 0.5).
-CODE_VERSION = 5
+# mostly hidden by nearer ones not written (fill_min_visible 0.5); 6: short_track counts a track's
+# frames from its first observation to its last (not the extension frames).
+CODE_VERSION = 6
 
 
 @dataclass(frozen=True)
