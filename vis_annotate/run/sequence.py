@@ -175,16 +175,17 @@ class _Annotation:
         """Every frame through segment, flow, occlusion and the online tracker."""
         cfg, timed, writes, stems = self.cfg, self.timed, self.writes, self.stems
         image_dir = self.out / "image" / self.name
-        K, self.guessed = self.seq.intrinsics()
-        if self.guessed:
-            log.warning("%s has no cam.txt: intrinsics guessed (focal length = image width)", self.name)
         # DIS and imported detections take a frame at a time: a batch would only keep the tracker waiting.
         batch = cfg.batch_size if cfg.runs_models else 1
         ahead = Lookahead(len(stems), batch, self._read, self._segment, self._pairs)
         shown = self._progress("segment, flow, track")
         try:
-            writes.submit(write_cam, image_dir / "cam.txt", K)
             for t, (rgb, dets, flows) in enumerate(ahead):
+                if t == 0:  # the intrinsics need the frames' size: known once the first is read, not decoded again
+                    K, self.guessed = self.seq.intrinsics()
+                    if self.guessed:
+                        log.warning("%s has no cam.txt: intrinsics guessed (focal length = image width)", self.name)
+                    writes.submit(write_cam, image_dir / "cam.txt", K)
                 writes.submit(write_image, image_dir / f"{stems[t]}.jpg", rgb, cfg.jpeg_quality)
                 self.detections.update(str(int(c)) for c in dets.category_ids)
                 if flows is None:
