@@ -259,6 +259,22 @@ def test_a_broken_frame_fails_its_sequence_only(synth, tmp_path):
     assert again.done == ["seq0001"] and again.failed == []
 
 
+def test_each_frame_is_decoded_once(synth, tmp_path, monkeypatch):
+    """The intrinsics take the frames' size from the first frame read, not from a decode of their own."""
+    import vis_annotate.sources.sequence as sequence_module
+
+    decoded = []
+    real = sequence_module.read_image
+    monkeypatch.setattr(sequence_module, "read_image", lambda path: decoded.append(Path(path)) or real(path))
+    cfg = resolve_config("folder", synth / "input", tmp_path / "out", detections=str(synth / "detections.json"))
+    assert run(cfg, progress=False).failed == []
+    frames = sorted((synth / "input").glob("*/*.png"))
+    assert sorted(decoded) == frames
+    for name in ("seq0000", "seq0001", "seq0002"):
+        K = np.genfromtxt(tmp_path / "out" / "image" / name / "cam.txt").reshape(3, 3)
+        np.testing.assert_allclose(K, np.loadtxt(synth / "input" / name / "cam.txt"), rtol=1e-6)
+
+
 def test_parse_shard(monkeypatch):
     assert parse_shard("1/4") == (1, 4)
     for bad in ("4/4", "x/2", "1"):
