@@ -34,6 +34,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve()
 STAGES = ("read", "segment", "flow", "occlusion", "track", "write")
+OTHERS = "others' cores"  # the CPUs other processes kept busy during a measurement, on average
 
 
 #: The ways DIS alone is timed; the floor is the fastest on the machine at hand, whichever way the
@@ -150,8 +151,21 @@ def measure(data: Path, work: Path, preset: str, jobs: int) -> dict:
     }
 
 
+def _busy_seconds() -> float:
+    """CPU seconds every process of the machine has spent so far (``/proc/stat``; NaN elsewhere)."""
+    try:
+        fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    except (OSError, ValueError):
+        return float("nan")
+    idle = fields[3] + fields[4]  # idle, iowait
+    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+
+
 def measure_version(root: Path | None, data: Path, work: Path, preset: str, jobs: int) -> dict:
-    """:func:`measure` in a subprocess that imports the code under ``root`` (None: this checkout)."""
+    """:func:`measure` in a subprocess that imports the code under ``root`` (None: this checkout),
+    with ``others' cores``: the cores other processes kept busy meanwhile, on average. With
+    autogroup scheduling (Linux's default on desktops and many VMs) ``nice`` does not shield a
+    benchmark from another session's jobs: each session gets an equal share of the CPUs."""
     env = dict(os.environ)
     if root is not None:
         env["PYTHONPATH"] = os.pathsep.join([str(root), env.get("PYTHONPATH", "")])
@@ -159,10 +173,12 @@ def measure_version(root: Path | None, data: Path, work: Path, preset: str, jobs
         env["PYTHONPATH"] = os.pathsep.join([str(HERE.parent.parent), env.get("PYTHONPATH", "")])
     cmd = [sys.executable, str(HERE), "--measure", str(data), "--work", str(work), "--presets", preset]
     cmd += ["--jobs", str(jobs)]
+    t0, busy0, own0 = time.perf_counter(), _busy_seconds(), _children_cpu()
     done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    wall, others = time.perf_counter() - t0, _busy_seconds() - busy0 - (_children_cpu() - own0)
     if done.returncode:
         raise RuntimeError(f"measuring {root or 'this checkout'} failed:\n{done.stderr[-2000:]}")
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return {**json.loads(done.stdout.strip().splitlines()[-1]), OTHERS: max(others, 0.0) / wall}
 
 
 def _ratios(result: dict) -> list[str]:
@@ -215,7 +231,8 @@ def main() -> None:
             for i, root in enumerate(versions):
                 start = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
                 results[i].append(measure_version(root, data, work / f"v{i}", preset, args.jobs))
-                round_rows.append([str(k + 1), names[i], f"{start:.1f}", *_ratios(results[i][-1])])
+                last = results[i][-1]
+                round_rows.append([str(k + 1), names[i], f"{start:.1f}", f"{last[OTHERS]:.2f}", *_ratios(last)])
         keys = [k for k in results[0][0] if k != "stages"]
         rows, stage_rows = [], []
         for i, name in enumerate(names):
@@ -228,7 +245,7 @@ def main() -> None:
         print(f"\nFrames per second of each stage (serial run, DIS {preset}):")
         print(table(["version", *STAGES], stage_rows))
         print(f"\nEach round (DIS {preset}; the load average as the version's measurement started):")
-        header = ["round", "version", "load", "flow fps", "run/flow (1 job)", f"run/flow ({args.jobs} jobs)"]
+        header = ["round", "version", "load", OTHERS, "flow fps", "run/flow (1 job)", f"run/flow ({args.jobs} jobs)"]
         print(table(header, round_rows))
     print(f"\nload average at the end {os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else "")
     if args.work is None:
