@@ -65,7 +65,8 @@ _REID_MIN_AREA = 30
 # place at half doubt; 5: tracks extended a frame past their ends (extend_frames 1), filled masks
 # mostly hidden by nearer ones not written (fill_min_visible 0.5); 6: colour histograms of 16 levels a
 # channel (colour_levels 16, colour_weight 8), hidden tracks re-identified by them (reid_similarity 0.7,
-# reid_gate 1, max_lost_hidden 30).
+# reid_gate 1, max_lost_hidden 30), and the review list's short_track counting a track's frames from
+# its first observation to its last (not the extension frames).
 CODE_VERSION = 6
 
 
