@@ -1,6 +1,7 @@
 """The colour histograms' levels (``colour_levels``): finer bins tell apart the greys four levels a
 channel put together, in the histogram and in the tracker's assignment, and the histogram does
-not change with the object's size."""
+not change with the object's size; a lost track links only to a detection of its colours
+(``colour_veto``)."""
 
 from __future__ import annotations
 
@@ -94,3 +95,27 @@ def test_two_grey_cars_whose_motion_fits_either_keep_their_ids_with_finer_levels
 
     dark_ids = id_at(0, d0.masks[0]), id_at(1, d1.masks[0])
     assert (dark_ids[0] != dark_ids[1]) is swapped, dark_ids
+
+
+@pytest.mark.parametrize("veto, one_track", [(0.0, True), (0.4, False)])
+def test_a_lost_track_does_not_take_a_car_of_other_colours_where_it_was_expected(veto, one_track):
+    # A red car drives right 4 px a frame, is detected in frames 0-3 and missed in 4 and 5; from
+    # frame 6 a blue car of its size drives on where the red one would be (the flow saw neither).
+    # The lost track's motion cues fit the blue car; only the colour veto keeps it a car of its own.
+    red, blue = (200, 30, 30), (30, 40, 200)
+
+    def frame(boxes: list[tuple[int, tuple[int, int, int]]]) -> tuple[Detections, np.ndarray]:
+        masks, image = np.zeros((len(boxes), H, W), bool), np.full((H, W, 3), 128, np.uint8)
+        for k, (x, colour) in enumerate(boxes):
+            masks[k, 50:62, x : x + 24] = True
+            image[masks[k]] = colour
+        return Detections(masks, np.full(len(boxes), CAR, np.int64), np.full(len(boxes), 0.9, np.float32)), image
+
+    frames = [frame([(100 + 4 * t, red)]) for t in range(4)] + [frame([]), frame([])]
+    frames += [frame([(124 + 4 * k, blue)]) for k in range(3)]
+    zero = np.zeros((H, W, 2), np.float32)
+    detections, images = [d for d, _ in frames], [i for _, i in frames]
+    config = TrackerConfig(colour_veto=veto)
+    tracked = track_sequence(detections, [(zero, zero, None)] * (len(frames) - 1), config, images=images)
+    red_id, blue_id = int(tracked[0].track_ids[0]), int(tracked[8].track_ids[0])
+    assert (red_id == blue_id) is one_track

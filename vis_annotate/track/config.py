@@ -129,6 +129,15 @@ class TrackerConfig:
             (median 0.90 against 0.98), of neighbours lower still, and a higher power keeps the
             colours deciding. Needs the frames (``image`` of :meth:`MaskTracker.update`); without
             them, or at 0, off.
+        colour_veto: a track missed in one frame or more links only to a detection whose colour
+            histogram agrees with its own above this (Bhattacharyya coefficient): the motion
+            cues' reach grows with the frames a track is lost (the velocity's uncertainty, the
+            shape cue's spread), and past a frame it takes in neighbours of other paints, which
+            the assignment's colour term only weighs against the motion. 0.4 at 16
+            ``colour_levels``: +0.025 / +0.004 AssA on the driving / driving-dense tuning seeds,
+            more than 0.2, 0.3, 0.5 or 0.6, and more than from the second lost frame on or for
+            every track; held out +0.007 / +0.003, the 2D sets +0.009 / +0.017 (docs/BENCHMARKS.md).
+            Needs the frames; 0: off.
         colour_levels: levels per RGB channel of the colour histograms (``colour_levels**3``
             joint bins) that ``colour_weight`` and ``reid_similarity`` compare. 4 puts the greys,
             blacks and glass of cars in a few bins; finer ones tell them apart: a far car's next
@@ -189,6 +198,9 @@ class TrackerConfig:
     reid_gate: float = _setting(1.0, "object sizes from its expected place a re-identified track may be", low=0.0)
     reid_young: int = _setting(3, "views up to which a new track may be re-identified", low=1)
     colour_weight: float = _setting(8.0, "power of the colour similarity in the assignment's score (0: off)", low=0.0)
+    colour_veto: float = _setting(
+        0.4, "colour similarity a lost track needs to link to a detection (0: off)", low=0.0, high=1.0
+    )
     colour_levels: int = _setting(16, "levels per RGB channel of the colour histograms", low=2, high=16)
     fill_min_visible: float = _setting(
         0.5, "share of a filled mask left visible below which it is not written", low=0.0, high=1.0

@@ -65,8 +65,9 @@ _REID_MIN_AREA = 30
 # place at half doubt; 5: tracks extended a frame past their ends (extend_frames 1), filled masks
 # mostly hidden by nearer ones not written (fill_min_visible 0.5); 6: colour histograms of 16 levels a
 # channel (colour_levels 16, colour_weight 8), hidden tracks re-identified by them (reid_similarity 0.7,
-# reid_gate 1, max_lost_hidden 30), and the review list's short_track counting a track's frames from
-# its first observation to its last (not the extension frames).
+# reid_gate 1, max_lost_hidden 30), lost tracks kept from detections of other colours (colour_veto
+# 0.4), and the review list's short_track counting a track's frames from its first observation to
+# its last (not the extension frames).
 CODE_VERSION = 6
 
 
@@ -144,10 +145,11 @@ class MaskTracker:
         index = DetectionIndex(dets.masks, (h, w))
         cfg = self.config
         reid = image is not None and cfg.reid_similarity < 1.0
-        seen = image is not None and (reid or cfg.colour_weight > 0)
+        veto = image is not None and (reid or cfg.colour_veto > 0)
+        seen = image is not None and (veto or cfg.colour_weight > 0)
         colours = [colour_histogram(image, m, cfg.colour_levels) if seen else None for m in dets.masks]
         affinity, flow_iou = self._affinity(index, groups, valid)
-        if reid:
+        if veto:
             self._veto_colours(affinity, colours)
         matched_tracks, matched_dets = self._assign(affinity, self._colour_preference(affinity, colours))
         self._record_links(affinity, flow_iou, matched_tracks, matched_dets)
@@ -195,16 +197,23 @@ class MaskTracker:
         return False
 
     def _veto_colours(self, affinity: np.ndarray, colours: list[np.ndarray | None]) -> None:
-        """Zero the affinity of a track kept alive past ``max_lost`` only because it is hidden
-        (``max_lost_hidden``) to each detection whose colours do not agree with its own
-        (``reid_similarity``): its motion cues have drifted for so long that they fit whatever
+        """Zero the affinity of a lost track to each detection whose colours do not agree with its
+        own: above ``colour_veto`` for a track missed in a frame or more (the reach of its motion
+        cues grows with the frames lost and takes in neighbours of other paints), above
+        ``reid_similarity`` for one kept alive past ``max_lost`` only because it is hidden
+        (``max_lost_hidden``): its motion cues have drifted for so long that they fit whatever
         comes out from behind the occluder."""
         cfg = self.config
         for i, track in enumerate(self._tracks):
-            if self._frame - track.last_frame <= cfg.max_lost or track.colours is None:
+            missed = self._frame - track.last_frame - 1
+            if track.colours is None or missed < 1:
+                continue
+            hidden_long = missed >= cfg.max_lost and cfg.reid_similarity < 1.0
+            floor = cfg.reid_similarity if hidden_long else cfg.colour_veto
+            if floor <= 0:
                 continue
             for j in np.flatnonzero(affinity[i]):
-                if colours[j] is None or similarity(track.colours, colours[j]) <= cfg.reid_similarity:
+                if colours[j] is None or similarity(track.colours, colours[j]) <= floor:
                     affinity[i, j] = 0.0
 
     def _reidentify(self, t: int) -> None:
