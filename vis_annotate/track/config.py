@@ -110,8 +110,8 @@ class TrackerConfig:
             view below 0.66-0.77 in 90 % (far cars beside another, driving tuning sets); 0.6 and
             0.8 about the same. What helps on the driving sets is the veto on long-hidden tracks:
             the joins are few (8 on the two driving-dense tuning seeds, 3 of them right) and
-            ``reid_gate`` 0, which leaves only the veto, scores the same (docs/BENCHMARKS.md).
-            1: off.
+            ``reid_gate`` 0, which leaves only the veto, scores the same there, 0.002 AssA under on
+            held-out driving (docs/BENCHMARKS.md). 1: off.
         reid_gate: ... within this many object sizes (the longer box side of the lost track's
             shape) of where the lost track's velocity or the flow carried it. Only a track hidden
             by a nearer detection since its last view (``hidden_fraction``) is looked for: one
