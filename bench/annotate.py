@@ -164,8 +164,8 @@ def _busy_seconds() -> float:
 def measure_version(root: Path | None, data: Path, work: Path, preset: str, jobs: int) -> dict:
     """:func:`measure` in a subprocess that imports the code under ``root`` (None: this checkout),
     with ``others' cores``: the cores other processes kept busy meanwhile, on average. With
-    autogroup scheduling (on in many distributions' kernels, and on this VM) ``nice`` does not shield a
-    benchmark from another session's jobs: each session gets an equal share of the CPUs."""
+    autogroup scheduling (on in many distributions' kernels, and on this VM) ``nice`` does not
+    shield a benchmark from another session's jobs: each session gets an equal share of the CPUs."""
     env = dict(os.environ)
     if root is not None:
         env["PYTHONPATH"] = os.pathsep.join([str(root), env.get("PYTHONPATH", "")])

@@ -105,7 +105,7 @@ def ids_of(scene: HiddenScene, tracked, i: int) -> dict[int, int | None]:
 
 
 REID = {"reid_similarity": 0.8, "reid_gate": 2.0, "max_lost_hidden": 30}
-OFF = {"reid_similarity": 1.0, "max_lost_hidden": 10}  # re-identification and the hidden life off (as before CODE_VERSION 6)
+OFF = {"reid_similarity": 1.0, "max_lost_hidden": 10}  # re-identification and the hidden life off
 HIDDEN = HiddenScene(movers=[(RED, mover_x, 0)])
 
 
