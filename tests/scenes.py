@@ -13,6 +13,7 @@ import numpy as np
 
 from vis_annotate.flow.occlusion import non_occluded
 from vis_annotate.instances import Detections, TrackedInstances
+from vis_annotate.track import TrackerConfig, track_sequence
 
 
 @dataclass(frozen=True)
@@ -95,3 +96,33 @@ def id_of(tracked: TrackedInstances, mask: np.ndarray, min_iou: float = 0.5) -> 
         if iou > best:
             best, best_id = iou, int(tid)
     return best_id if best >= min_iou else None
+
+
+def cars_trade_places(paints: tuple[tuple[int, int, int], tuple[int, int, int]], config: TrackerConfig) -> bool:
+    """Whether the tracker swaps the ids of two cars of ``paints`` that trade places in one frame.
+
+    A 20 x 12 px car of the first paint above one of the second, in a 120 x 320 frame; a frame
+    later they have traded places and the flow saw neither move: each track's old place fits the
+    other car exactly, and its shape moved 12 px fits its own, so the motion cues fit either.
+
+    Args:
+        paints: the two cars' RGB colours.
+        config: the tracker's settings.
+    """
+    h, w, car = 120, 320, 3
+
+    def frame(first_rows: slice, second_rows: slice) -> tuple[Detections, np.ndarray]:
+        masks = np.zeros((2, h, w), bool)
+        masks[0, first_rows, 100:120] = masks[1, second_rows, 100:120] = True
+        image = np.full((h, w, 3), 30, np.uint8)
+        image[masks[0]], image[masks[1]] = paints
+        return Detections(masks, np.full(2, car, np.int64), np.full(2, 0.9, np.float32)), image
+
+    (d0, i0), (d1, i1) = frame(slice(50, 62), slice(62, 74)), frame(slice(62, 74), slice(50, 62))
+    zero = np.zeros((h, w, 2), np.float32)
+    tracked = track_sequence([d0, d1], [(zero, zero, None)], config, images=[i0, i1])
+
+    def id_at(t: int, mask: np.ndarray) -> int:
+        return next(int(k) for m, k in zip(tracked[t].masks, tracked[t].track_ids) if (m & mask).sum())
+
+    return id_at(0, d0.masks[0]) != id_at(1, d1.masks[0])

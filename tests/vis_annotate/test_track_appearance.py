@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scenes import cars_trade_places
 
 from vis_annotate.instances import Detections
 from vis_annotate.masks import BoxedMask
@@ -75,26 +76,8 @@ def test_colour_levels_out_of_range_is_an_error(levels):
 
 @pytest.mark.parametrize("levels, swapped", [(4, True), (16, False)])
 def test_two_grey_cars_whose_motion_fits_either_keep_their_ids_with_finer_levels(levels, swapped):
-    # A dark grey car above a mid grey one; a frame later they have traded places (the flow missed
-    # both): each track's old place fits the other car exactly, its shape moved 12 px its own car.
-    # At 4 levels their histograms are one (the colours cannot decide), at 16 they differ.
-    def frame(dark_rows: slice, mid_rows: slice) -> tuple[Detections, np.ndarray]:
-        masks = np.zeros((2, H, W), bool)
-        masks[0, dark_rows, 100:120] = masks[1, mid_rows, 100:120] = True
-        image = np.full((H, W, 3), 200, np.uint8)
-        image[masks[0]], image[masks[1]] = DARK, MID
-        return Detections(masks, np.full(2, CAR, np.int64), np.full(2, 0.9, np.float32)), image
-
-    (d0, i0), (d1, i1) = frame(slice(50, 62), slice(62, 74)), frame(slice(62, 74), slice(50, 62))
-    zero = np.zeros((H, W, 2), np.float32)
-    config = TrackerConfig(colour_levels=levels)
-    tracked = track_sequence([d0, d1], [(zero, zero, None)], config, images=[i0, i1])
-
-    def id_at(t: int, mask: np.ndarray) -> int:
-        return next(int(k) for m, k in zip(tracked[t].masks, tracked[t].track_ids) if (m & mask).sum())
-
-    dark_ids = id_at(0, d0.masks[0]), id_at(1, d1.masks[0])
-    assert (dark_ids[0] != dark_ids[1]) is swapped, dark_ids
+    # At 4 levels the two greys' histograms are one (the colours cannot decide), at 16 they differ.
+    assert cars_trade_places((DARK, MID), TrackerConfig(colour_levels=levels)) is swapped
 
 
 @pytest.mark.parametrize("veto, one_track", [(0.0, True), (0.4, False)])

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+from scenes import cars_trade_places
 
 from vis_annotate.flow.occlusion import non_occluded
 from vis_annotate.instances import Detections
@@ -175,25 +176,7 @@ def test_colour_histogram_is_the_masks_colours():
 
 @pytest.mark.parametrize("colour_weight, swapped", [(0.0, True), (1.0, False)], ids=["off", "on"])
 def test_colours_decide_between_two_cars_whose_motion_fits_either(colour_weight, swapped):
-    # A red car above a blue one; a frame later they have traded places (the flow missed both):
-    # each track's old place fits the other car exactly, its shape moved 12 px fits its own car.
-    def frame(red_rows: slice, blue_rows: slice) -> tuple[Detections, np.ndarray]:
-        masks = np.zeros((2, H, W), bool)
-        masks[0, red_rows, 100:120] = masks[1, blue_rows, 100:120] = True
-        image = np.full((H, W, 3), 30, np.uint8)
-        image[masks[0]], image[masks[1]] = RED, BLUE
-        return Detections(masks, np.full(2, CAR, np.int64), np.full(2, 0.9, np.float32)), image
-
-    (d0, i0), (d1, i1) = frame(slice(50, 62), slice(62, 74)), frame(slice(62, 74), slice(50, 62))
-    zero = np.zeros((H, W, 2), np.float32)
-    config = TrackerConfig(colour_weight=colour_weight)
-    tracked = track_sequence([d0, d1], [(zero, zero, None)], config, images=[i0, i1])
-
-    def id_at(t: int, mask: np.ndarray) -> int:
-        return next(int(k) for m, k in zip(tracked[t].masks, tracked[t].track_ids) if (m & mask).sum())
-
-    red_ids = id_at(0, d0.masks[0]), id_at(1, d1.masks[0])
-    assert (red_ids[0] != red_ids[1]) is swapped, red_ids
+    assert cars_trade_places((RED, BLUE), TrackerConfig(colour_weight=colour_weight)) is swapped
 
 
 def test_match_maximises_the_score_over_the_pairs_the_affinity_admits():
