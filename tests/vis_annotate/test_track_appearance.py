@@ -33,9 +33,9 @@ def car_image(height: int, width: int, paint: tuple[int, int, int]) -> tuple[np.
 
 
 def test_four_levels_are_the_top_two_bits_of_each_channel():
-    # The default's bins are those of before colour_levels (value >> 6): same histograms, same tracks.
+    # Four levels are the bins of before colour_levels (value >> 6): same histograms, same tracks.
     image = np.array([[[63, 64, 191], [192, 255, 0]]], np.uint8)
-    hist = colour_histogram(image, BoxedMask.of(np.ones((1, 2), bool)))
+    hist = colour_histogram(image, BoxedMask.of(np.ones((1, 2), bool)), 4)
     assert hist.shape == (64,)
     assert np.flatnonzero(hist).tolist() == [(0 * 4 + 1) * 4 + 2, (3 * 4 + 3) * 4 + 0]
 

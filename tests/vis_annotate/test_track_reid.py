@@ -164,14 +164,14 @@ def test_colour_histogram_is_the_masks_colours():
     image[:, 3:] = BLUE
     mask = np.zeros((4, 6), bool)
     mask[1:3, 1:5] = True  # 4 red and 4 blue pixels
-    hist = colour_histogram(image, BoxedMask.of(mask))
+    hist = colour_histogram(image, BoxedMask.of(mask), 4)
     assert hist.shape == (64,) and hist.sum() == pytest.approx(1.0)
     assert sorted(hist[hist > 0]) == [0.5, 0.5]
     red_only = mask.copy()
     red_only[:, 3:] = False
-    assert similarity(hist, colour_histogram(image, BoxedMask.of(red_only))) == pytest.approx(np.sqrt(0.5))
+    assert similarity(hist, colour_histogram(image, BoxedMask.of(red_only), 4)) == pytest.approx(np.sqrt(0.5))
     assert similarity(hist, hist) == pytest.approx(1.0)
-    assert colour_histogram(image, BoxedMask.of(np.zeros((4, 6), bool))) is None
+    assert colour_histogram(image, BoxedMask.of(np.zeros((4, 6), bool)), 4) is None
 
 
 @pytest.mark.parametrize("colour_weight, swapped", [(0.0, True), (1.0, False)], ids=["off", "on"])

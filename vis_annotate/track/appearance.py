@@ -23,22 +23,20 @@ import numpy as np
 
 from vis_annotate.masks import BoxedMask
 
-__all__ = ["BINS", "colour_histogram", "similarity"]
-
-#: Levels per RGB channel of :func:`colour_histogram`'s default: 4 (64 joint bins) separates the
-#: paints of cars (white, grey, black, red, blue, ...) while a car of 50 pixels still fills its bins.
-#: The tracker asks for ``TrackerConfig.colour_levels`` (16): finer bins split one paint's shading,
-#: but tell apart the greys, blacks and glass that 4 levels put in one bin.
-BINS = 4
+__all__ = ["colour_histogram", "similarity"]
 
 
-def colour_histogram(image: np.ndarray, mask: BoxedMask, levels: int = BINS) -> np.ndarray | None:
+def colour_histogram(image: np.ndarray, mask: BoxedMask, levels: int) -> np.ndarray | None:
     """``[levels**3]`` joint RGB histogram of the pixels of ``mask`` in ``image``, summing to 1.
 
     Args:
         image: ``[H, W, 3]`` uint8 frame (any channel order, the same for every frame).
         mask: the object's mask in that frame.
-        levels: levels per channel (2..16): a value ``v`` falls in level ``v * levels // 256``.
+        levels: levels per channel (2..16; ``TrackerConfig.colour_levels``): a value ``v`` falls in
+            level ``v * levels // 256``. 4 (64 joint bins) separates the paints of cars (white,
+            grey, black, red, blue, ...) while a car of 50 pixels still fills its bins; finer
+            bins split one paint's shading, but tell apart the greys, blacks and glass that 4
+            levels put in one bin.
 
     Returns:
         The histogram, or None for an empty mask.

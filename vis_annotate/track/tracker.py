@@ -149,9 +149,10 @@ class MaskTracker:
         seen = image is not None and (veto or cfg.colour_weight > 0)
         colours = [colour_histogram(image, m, cfg.colour_levels) if seen else None for m in dets.masks]
         affinity, flow_iou = self._affinity(index, groups, valid)
+        agree = self._colour_agreement(affinity, colours) if seen else None
         if veto:
-            self._veto_colours(affinity, colours)
-        matched_tracks, matched_dets = self._assign(affinity, self._colour_preference(affinity, colours))
+            self._veto_colours(affinity, agree)
+        matched_tracks, matched_dets = self._assign(affinity, self._colour_preference(affinity, agree))
         self._record_links(affinity, flow_iou, matched_tracks, matched_dets)
 
         for ti, di in zip(matched_tracks, matched_dets):
@@ -196,13 +197,13 @@ class MaskTracker:
                 return True
         return False
 
-    def _veto_colours(self, affinity: np.ndarray, colours: list[np.ndarray | None]) -> None:
+    def _veto_colours(self, affinity: np.ndarray, agree: np.ndarray) -> None:
         """Zero the affinity of a lost track to each detection whose colours do not agree with its
-        own: above ``colour_veto`` for a track missed in a frame or more (the reach of its motion
-        cues grows with the frames lost and takes in neighbours of other paints), above
-        ``reid_similarity`` for one kept alive past ``max_lost`` only because it is hidden
-        (``max_lost_hidden``): its motion cues have drifted for so long that they fit whatever
-        comes out from behind the occluder."""
+        own (``agree``, :meth:`_colour_agreement`): above ``colour_veto`` for a track missed in a
+        frame or more (the reach of its motion cues grows with the frames lost and takes in
+        neighbours of other paints), above ``reid_similarity`` for one kept alive past ``max_lost``
+        only because it is hidden (``max_lost_hidden``): its motion cues have drifted for so long
+        that they fit whatever comes out from behind the occluder."""
         cfg = self.config
         for i, track in enumerate(self._tracks):
             missed = self._frame - track.last_frame - 1
@@ -213,7 +214,7 @@ class MaskTracker:
             if floor <= 0:
                 continue
             for j in np.flatnonzero(affinity[i]):
-                if colours[j] is None or similarity(track.colours, colours[j]) <= floor:
+                if not agree[i, j] > floor:  # NaN: the detection has no colours
                     affinity[i, j] = 0.0
 
     def _reidentify(self, t: int) -> None:
@@ -345,21 +346,30 @@ class MaskTracker:
                 out[i, j] = iou * np.exp(-0.5 * (d[j] / sigma) ** 2)
         return out
 
-    def _colour_preference(self, affinity: np.ndarray, colours: list[np.ndarray | None]) -> np.ndarray | None:
-        """``[tracks, detections]`` what the assignment maximises: the affinity times the colour
-        similarity of track and detection to the power ``colour_weight`` (None: the affinity).
-        Between two neighbouring cars whose motion cues fit either about as well, the colours
-        decide; which pairs may link at all is still the affinity's to say."""
-        w = self.config.colour_weight
-        if w <= 0 or not any(c is not None for c in colours):
-            return None
-        # Summed over each detection's non-zero bins only: a far car fills a few dozen of 4096.
+    def _colour_agreement(self, affinity: np.ndarray, colours: list[np.ndarray | None]) -> np.ndarray:
+        """``[tracks, detections]`` the colour similarity of each pair the affinity admits, NaN for
+        the others and where either has no histogram; computed once for the veto and the
+        assignment, summed over each detection's non-zero bins (a far car fills a few dozen of 4096)."""
+        out = np.full(affinity.shape, np.nan)
         support = [None if c is None else np.flatnonzero(c) for c in colours]
-        out = affinity.copy()
         for i, j in zip(*np.nonzero(affinity)):
             a, b = self._tracks[i].colours, colours[j]
             if a is not None and b is not None:
-                out[i, j] *= similarity(a, b, support[j]) ** w
+                out[i, j] = similarity(a, b, support[j])
+        return out
+
+    def _colour_preference(self, affinity: np.ndarray, agree: np.ndarray | None) -> np.ndarray | None:
+        """``[tracks, detections]`` what the assignment maximises: the affinity times the colour
+        similarity ``agree`` of track and detection to the power ``colour_weight`` (None: the
+        affinity). Between two neighbouring cars whose motion cues fit either about as well, the
+        colours decide; which pairs may link at all is still the affinity's to say."""
+        w = self.config.colour_weight
+        if w <= 0 or agree is None:
+            return None
+        out = affinity.copy()
+        for i, j in zip(*np.nonzero(affinity)):
+            if not np.isnan(agree[i, j]):
+                out[i, j] *= agree[i, j] ** w
         return out
 
     def _assign(self, affinity: np.ndarray, preference: np.ndarray | None = None) -> tuple[list[int], list[int]]:
