@@ -10,8 +10,11 @@ observation or a filled one, and if the object was missed and not covered, why n
 - ``head`` / ``tail``: before the object's first detection or after its last (nothing to fill from);
 - ``gap, ids differ``: between two detections of the object whose tracks are not one track (the
   track was not re-linked over the gap, split by its run length);
-- ``gap, same id``: the same track on both sides, but the filled mask misses (IoU < 0.5) or lost
-  to another mask where they overlap;
+- ``gap, same id``: the same track on both sides, and in the frame either no mask of it (its fill
+  was not written: mostly hidden, ``fill_min_visible``, or lost to another mask where they
+  overlap), a filled mask that misses (IoU < 0.5), or an observed one that does (the track took a
+  detection there that covers the object at IoU < 0.5: a view cut by a neighbour or eroded, which
+  the oracle writes as well);
 - ``gap, a side untracked``: a side's detection is in no written track.
 
 It also counts the id changes along each object's covered frames by the frames between them (as
@@ -68,7 +71,7 @@ def count(sequences: list, data: Path, config: TrackerConfig, class_map: dict[in
         gt = _gt_frames(data / "gt" / f"{name}.txt", len(frames))
         filled = {(info.track_id, t) for info in tracked.tracks for t in info.interpolated}
         det_of, out_of = [], []  # per frame: gt id -> (index) of the detection / the tracked mask covering it
-        out_ids = []
+        out_ids = []  # per frame: the ids of its tracked masks
         for t, ((dets, _, _), inst) in enumerate(zip(frames, tracked)):
             det_of.append(_assign(gt[t], [BoxedMask.of(m) for m in dets.masks]))
             boxed = list(inst.boxed())
@@ -110,7 +113,9 @@ def count(sequences: list, data: Path, config: TrackerConfig, class_map: dict[in
                     if a is None or b is None:
                         c["  gap, a side untracked"] += 1
                     elif a == b:
-                        c["  gap, same id"] += 1
+                        written = a in out_ids[t]
+                        kind = "not written" if not written else "filled" if (a, t) in filled else "observed"
+                        c[f"  gap, same id, {kind}"] += 1
                     else:
                         c[f"  gap, ids differ, run {_run_bin(run)}"] += 1
             # id changes along the covered frames

@@ -131,7 +131,7 @@ APPROACH_MISSES = {t: {0} for t in [6, 7, 8, 9, 17, 18, 19, 26, 27, 28, 33, 34, 
 @pytest.mark.parametrize("flow", [True, False], ids=["exact flow", "flow misses the car"])
 def test_approaching_car_missed_in_runs_keeps_one_id(flow):
     # Without the flow, the car's last shape predicts it after a miss with IoU 0.3-0.5 near the end
-    # (it grows 10-20 % a frame): the second round at tau_leftover links it.
+    # (it grows 10-20 % a frame): tau_leftover admits it.
     sizes = heights(APPROACH, 0)
     assert round(sizes[0]) == 30 and round(sizes[-1]) == 300
     tracked = run(APPROACH, APPROACH_MISSES, flow=flow)

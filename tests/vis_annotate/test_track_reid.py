@@ -13,6 +13,7 @@ when it has at least 25 pixels.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -23,6 +24,7 @@ from vis_annotate.instances import Detections
 from vis_annotate.masks import BoxedMask
 from vis_annotate.track import TrackerConfig, match, track_sequence
 from vis_annotate.track.appearance import colour_histogram, similarity
+from vis_annotate.track.tracker import MaskTracker
 
 CAR = 3
 H, W = 120, 320
@@ -186,3 +188,25 @@ def test_match_maximises_the_score_over_the_pairs_the_affinity_admits():
     assert match(affinity, 0.5, score=prefer_diagonal) == ([0, 1], [0, 1])
     # A pair the affinity does not admit is never made, whatever its score.
     assert match(np.array([[0.4, 0.9]]), 0.5, score=np.array([[5.0, 0.1]])) == ([0], [1])
+
+
+def test_match_does_not_push_a_track_off_its_detection_to_make_another_pair():
+    # Track 0 fits detection 0 well in motion and colour; track 1, lost for frames, fits it less
+    # and nothing else. Two pairs (0 -> 1, 1 -> 0) score 0.29 in all, the one pair 0 -> 0 scores
+    # 0.39: the one pair is made, and detection 1 is left for another track or a new one.
+    affinity = np.array([[0.96, 0.67], [0.70, 0.35]])
+    preference = np.array([[0.39, 0.08], [0.21, 0.01]])
+    assert match(affinity, 0.5, score=preference) == ([0], [0])
+    # An admissible pair whose score is 0 (colours sharing no bin) is still made when it is the only one.
+    assert match(np.array([[0.9]]), 0.5, score=np.array([[0.0]])) == ([0], [0])
+
+
+@pytest.mark.parametrize("leftover_weight, own", [(0.5, True), (0.0, False)], ids=["one assignment", "two rounds"])
+def test_a_poor_fit_in_its_own_colours_can_beat_a_good_fit_in_other_colours(leftover_weight, own):
+    # One track: its own object's detection (0) predicted poorly (affinity 0.42, under tau 0.5) but
+    # in its colours (score 0.30), a neighbour's (1) predicted well (0.85) in other colours
+    # (0.001). In one assignment the own detection counts 0.15 and wins; in two rounds the first
+    # round takes the neighbour's before the poor fit is looked at.
+    tracker = MaskTracker(TrackerConfig(leftover_weight=leftover_weight))
+    tracker._tracks = [SimpleNamespace(last_frame=0)]  # all _assign reads of a track
+    assert tracker._assign(np.array([[0.42, 0.85]]), np.array([[0.30, 0.001]])) == ([0], [0] if own else [1])

@@ -78,10 +78,17 @@ class TrackerConfig:
             side moves the IoU of an object ``s`` pixels across by about ``2 / s`` on that axis: it
             decides links of small objects, while for larger ones the prediction's own error is
             far larger, and scoring three masks instead of one took a third of the tracker's time.
-        tau_leftover: the tracks and detections the assignment at ``tau`` left unmatched are
-            matched again among themselves above this lower IoU (as ByteTrack's second round): a
-            track whose prediction is poor (a near car growing fast, a car cut by another) takes
-            the detection nothing predicted well, never one a better fit took. ``tau`` or more: off.
+        tau_leftover: pairs above this lower IoU link too, at ``leftover_weight`` of their
+            score: a track whose prediction is poor (a near car growing fast, a car cut by another)
+            takes the detection nothing predicted well. ``tau`` or more: off.
+        leftover_weight: the pairs above ``tau_leftover`` but not ``tau`` compete in one
+            assignment with those above ``tau``, at this share of their score: where a track's own
+            detection is predicted poorly and a neighbour's well but in other colours, its own can
+            win. 0: two rounds, as ByteTrack's (such pairs link only among the tracks and
+            detections that the pairs above ``tau`` left, never one a better fit took). 0.5:
+            +0.009 / +0.001 AssA on the driving / driving-dense tuning seeds over two rounds (1 the
+            same on driving, 0.1 and 0.3 less), +0.003 / +0.006 on six held-out seeds, the 2D sets
+            the same (docs/BENCHMARKS.md).
         merge_iou: a track left unmatched whose prediction fits a detection that another track took
             above this IoU, the two never seen in one frame, is joined into that track: one object's
             track broke (its reappearance started a new track that won it) and the old prediction
@@ -184,7 +191,10 @@ class TrackerConfig:
     shape_align_radius: int = _setting(1, "pixels the shape cue's placement is aligned by", low=0)
     boundary_px: int = _setting(1, "pixels a detection's boundary may be off by on each side", low=0)
     boundary_max_side: int = _setting(16, "boundary variants only up to this shorter box side (px)", low=0)
-    tau_leftover: float = _setting(0.2, "IoU above which what the first round left links", low=0.0, below=1.0)
+    tau_leftover: float = _setting(0.2, "IoU above which a poorly predicted pair may link", low=0.0, below=1.0)
+    leftover_weight: float = _setting(
+        0.5, "share of its score a pair below tau counts with (0: a second round)", low=0.0, high=1.0
+    )
     merge_iou: float = _setting(
         0.5, "IoU above which a lost track joins the track that took its detection", low=0.0, high=1.0
     )

@@ -23,16 +23,18 @@ def match(
 ) -> tuple[list[int], list[int]]:
     """One-to-one (row, column) pairs with affinity above ``tau``, by an optimal assignment.
 
-    Inadmissible pairs cost one more than any admissible pair gains, so the assignment makes as
-    many pairs as it can, then maximises their total affinity (a greedy pass over sorted pairs
-    does neither). With two candidates this is the paper's mutual-best rule.
+    The assignment maximises the total score of the pairs it makes, a row or column left unpaired
+    scoring nothing: it never puts a track on a poorer detection to free its own for another
+    track, as making as many pairs as it could first did (a track lost for frames took another
+    track's detection, which then took its neighbour's), and unlike a greedy pass over sorted pairs
+    it finds the best total. With two candidates this is the paper's mutual-best rule.
 
     Args:
         affinity: ``[N, M]``.
         tau: pairs need ``affinity > tau``.
         tie_break: ``[N]``, a tiny bonus per row for exact ties (higher wins).
         score: ``[N, M]``, what the assignment maximises over the admissible pairs (default the
-            affinity): which pairs are admissible is still the affinity's to say.
+            affinity, >= 0): which pairs are admissible is still the affinity's to say.
 
     Returns:
         Matched row indices and column indices, in the same order.
@@ -41,8 +43,10 @@ def match(
     if not admissible.any():
         return [], []
     score = affinity if score is None else score
-    score = score if tie_break is None else score + 1e-6 * tie_break[:, None]
-    rows, cols = linear_sum_assignment(np.where(admissible, score, -1.0), maximize=True)
+    if tie_break is not None:  # shifted to >= 0: a bonus never makes a pair worth less than none
+        score = score + 1e-6 * (tie_break - tie_break.min())[:, None]
+    # The floor makes an admissible pair of score 0 (colours that share no bin) worth making.
+    rows, cols = linear_sum_assignment(np.where(admissible, score + 1e-9, 0.0), maximize=True)
     keep = admissible[rows, cols]
     return rows[keep].tolist(), cols[keep].tolist()
 

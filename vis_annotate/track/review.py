@@ -11,12 +11,11 @@ best competing affinity, ``f``: the flow cue's score, ``tau`` the link threshold
   best other detection, or the detection's best other track, nearly won (a detection split in
   two, two tracks on one object), or won locally and lost to the assignment's total (``r > a``).
   Raw doubt ``1 - (a - r) / margin`` (above 1 when ``r > a``).
-- ``near_tau``: a link of the first round barely above the threshold, ``0 <= a - tau < near_tau``.
+- ``near_tau``: a link barely above the threshold, ``0 <= a - tau < near_tau``.
   Raw doubt ``1 - (a - tau) / near_tau``.
-- ``below_tau``: a link the leftover round made, ``tau_leftover <= a < tau`` (the tracks and
-  detections the first round left, linked at the lower threshold). Raw doubt
-  ``0.5 + 0.5 * (tau - a) / (tau - tau_leftover)``: at least a half, since the first round's rule
-  would not have made it.
+- ``below_tau``: a link below the threshold, ``tau_leftover <= a < tau`` (a poorly predicted
+  pair, admitted at the lower threshold). Raw doubt ``0.5 + 0.5 * (tau - a) / (tau -
+  tau_leftover)``: at least a half, since the paper's rule would not have made it.
 - ``flow_disagrees``: a link the paper's rule would not have made, ``f <= tau``: the mask warped
   by the flow misses the detection, and a motion cue linked them (the flow or the link is wrong,
   and the flow is written to the dataset either way). Doubt ``1 - f / tau``.
@@ -253,7 +252,7 @@ def _below_tau(link: Link, config: TrackerConfig, rules: ReviewRules) -> Flag | 
     tau, floor = config.tau, min(config.tau_leftover, config.tau)
     if link.affinity >= tau:
         return None
-    message = f"linked at {link.affinity:.2f}, below tau {tau:.2f}: by the leftover round (tau_leftover {floor:.2f})"
+    message = f"linked at {link.affinity:.2f}, below tau {tau:.2f} (admitted down to tau_leftover {floor:.2f})"
     depth = (tau - link.affinity) / max(tau - floor, 1e-9)
     return 0.5 + 0.5 * min(depth, 1.0), message, {"affinity": link.affinity, "tau_leftover": floor}
 

@@ -18,11 +18,12 @@ consecutive-frame rule in the ways users of trackers ask for:
   prediction that fall on another detection do not count against it (that object hides it). Only
   pairs whose boxes, grown by the cue's reach, overlap are scored at all.
 - **One-to-one assignment over all pairs.** Pairs with affinity above ``tau`` and agreeing classes
-  are matched by an optimal assignment (Hungarian) of the total affinity; with two candidates this
-  is the paper's mutual-best rule. The tracks and detections left over are matched again above
-  the lower ``tau_leftover`` (a near car growing fast is predicted poorly, but nothing else claims
-  it). Detections are put in a canonical order first, so the result does not depend on the order
-  they arrive in.
+  are matched by an optimal assignment (Hungarian) of their total affinity, weighted by the
+  colours' agreement (a pair left out scores nothing); with two candidates this is the paper's
+  mutual-best rule. Pairs above the lower ``tau_leftover`` compete in it at ``leftover_weight`` of
+  their score (a near car growing fast is predicted poorly, but nothing else claims it).
+  Detections are put in a canonical order first, so the result does not depend on the order they
+  arrive in.
 - **Lost tracks.** A track without a match stays alive for ``max_lost`` frames, its mask carried
   forward by the flow and by its velocity. A lost track whose prediction fits a detection that
   another track took (the two never seen in one frame) is joined into it: one object, two fragments.
@@ -67,8 +68,10 @@ _REID_MIN_AREA = 30
 # channel (colour_levels 16, colour_weight 8), hidden tracks re-identified by them (reid_similarity 0.7,
 # reid_gate 1, max_lost_hidden 30), lost tracks kept from detections of other colours (colour_veto
 # 0.4), and the review list's short_track counting a track's frames from its first observation to
-# its last (not the extension frames).
-CODE_VERSION = 6
+# its last (not the extension frames); 7: the assignment maximises the total score, no longer the
+# number of pairs first, and the pairs below tau compete in it at half their score
+# (leftover_weight 0.5), no longer in a second round.
+CODE_VERSION = 7
 
 
 @dataclass(frozen=True)
@@ -373,19 +376,25 @@ class MaskTracker:
         return out
 
     def _assign(self, affinity: np.ndarray, preference: np.ndarray | None = None) -> tuple[list[int], list[int]]:
+        """The ``(rows, cols)`` linked: pairs above ``tau`` at their score (``preference``, else
+        the affinity), those above ``tau_leftover`` at ``leftover_weight`` of it."""
+        cfg = self.config
         # Recently seen tracks win ties against long-lost ones.
         recency = np.array([self._frame - track.last_frame for track in self._tracks], dtype=np.float64)
-        rows, cols = match(affinity, self.config.tau, tie_break=-recency, score=preference)
-        if self.config.tau_leftover < self.config.tau:
-            # The tracks and detections the first round left link at a lower affinity: a poorly
-            # predicted track takes a detection nothing predicted well, but never one a better fit took.
-            free_rows = np.setdiff1d(np.arange(affinity.shape[0]), rows)
-            free_cols = np.setdiff1d(np.arange(affinity.shape[1]), cols)
-            sub = np.ix_(free_rows, free_cols)
-            left = None if preference is None else preference[sub]
-            r, c = match(affinity[sub], self.config.tau_leftover, -recency[free_rows], left)
-            rows, cols = rows + free_rows[r].tolist(), cols + free_cols[c].tolist()
-        return rows, cols
+        if cfg.tau_leftover >= cfg.tau:
+            return match(affinity, cfg.tau, tie_break=-recency, score=preference)
+        score = affinity if preference is None else preference
+        if cfg.leftover_weight > 0:
+            score = np.where(affinity > cfg.tau, score, cfg.leftover_weight * score)
+            return match(affinity, cfg.tau_leftover, tie_break=-recency, score=score)
+        # Two rounds: the tracks and detections the first left link at the lower affinity, so a
+        # poorly predicted track never takes a detection a better fit took.
+        rows, cols = match(affinity, cfg.tau, tie_break=-recency, score=score)
+        free_rows = np.setdiff1d(np.arange(affinity.shape[0]), rows)
+        free_cols = np.setdiff1d(np.arange(affinity.shape[1]), cols)
+        sub = np.ix_(free_rows, free_cols)
+        r, c = match(affinity[sub], cfg.tau_leftover, -recency[free_rows], score[sub])
+        return rows + free_rows[r].tolist(), cols + free_cols[c].tolist()
 
     def finish(self) -> TrackedSequence:
         """The tracked sequence: one frame of instances per call of :meth:`update`; its review list
