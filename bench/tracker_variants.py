@@ -39,6 +39,11 @@ def load_set(work: Path, preset: str, seed: int) -> tuple[RunConfig, Path, list[
     """The run config, the set's folder and per sequence ``(name, frames)``, each frame
     ``(detections, (flow, flow_back, valid) or None, rgb)``, from the sweep's folders under ``work``."""
     data, run = work / f"{preset}-{seed}", work / f"{preset}-{seed}-out" / "run"
+    if not (run / "flow_f").is_dir():
+        raise SystemExit(
+            f"{run}: no flows of the {preset} set of seed {seed}: run bench/sweep_tracker.py --work {work} "
+            f"--presets {preset} --seeds {seed} --variants defaults first (the oracle variants compute none)"
+        )
     cfg = resolve_config("synthetic", data / "input", run, detections=str(data / "detections.json"))
     segment = segmenter(cfg)
     sequences = []

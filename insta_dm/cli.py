@@ -17,14 +17,22 @@ from insta_dm.metrics import MAX_DEPTH, MIN_DEPTH
 from insta_dm.odometry import SEGMENT_LENGTHS
 from vis_annotate.errors import UserError
 
-EXAMPLES = """
-\b
-Examples:
-  insta-dm train --data kitti_vis --output runs/kitti --epochs 200 --epoch-size 1000
-  insta-dm train --data kitti_vis --output runs/kitti --epochs 300 --resume
-  insta-dm predict --checkpoint runs/kitti/checkpoints/step_00200000.pt --input clip.mp4 --output pred
-  insta-dm evaluate depth --checkpoint runs/kitti/checkpoints/step_00200000.pt --kitti-raw /data/kitti_raw
-"""
+#: Every command's examples: the group's help lists them all, each command's help its own.
+_EXAMPLES = [
+    "insta-dm train --data kitti_vis --output runs/kitti --epochs 200 --epoch-size 1000",
+    "insta-dm train --data kitti_vis --output runs/kitti --epochs 300 --resume",
+    "insta-dm predict --checkpoint runs/kitti/checkpoints/step_00200000.pt --input clip.mp4 --output pred",
+    "insta-dm evaluate depth --checkpoint runs/kitti/checkpoints/step_00200000.pt --kitti-raw /data/kitti_raw",
+    "insta-dm evaluate depth --pred pred/depth --gt data/synth/gt/depth --masks kitti_vis",
+    "insta-dm evaluate depth --kitti-raw /data/kitti_raw --pred predictions.npy --json",
+    "insta-dm evaluate pose --pred pred/poses --gt /data/kitti_odometry/poses",
+]
+
+
+def _examples(command: str | None = None) -> str:
+    """The help's epilog: the examples of ``command`` (every command's for None), unwrapped (``\\b``)."""
+    chosen = [e for e in _EXAMPLES if command is None or e.split()[1] == command]
+    return "\n\b\nExamples:\n" + "".join(f"  {e}\n" for e in chosen) if chosen else ""
 
 
 class UsageError(click.ClickException):
@@ -48,7 +56,7 @@ def user_errors() -> Iterator[None]:
         raise UsageError(error_line(e)) from None
 
 
-@click.group(epilog=EXAMPLES, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.group(epilog=_examples(), context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(package_name="vis-annotate")
 @click.option("-v", "--verbose", is_flag=True, help="log every step")
 def main(verbose: bool) -> None:
@@ -88,7 +96,7 @@ def _train_options(f):
     return f
 
 
-@main.command(epilog=EXAMPLES)
+@main.command(epilog=_examples("train"))
 @_train_options
 def train(**options) -> None:
     """Train DepthNet, Ego-PoseNet and Obj-PoseNet on a vis-annotate dataset (the paper's method)."""
@@ -108,6 +116,8 @@ def train(**options) -> None:
         except TrainingInterrupted as e:
             click.echo(str(e), err=True)
             raise SystemExit(e.exit_code) from None
+    if not summary.main:  # another process of a torchrun job: rank 0 reports
+        return
     best = summary.output / "checkpoints" / "best.pt"
     click.echo(
         f"trained to step {summary.step} (epoch {summary.epoch}); checkpoint: {summary.checkpoint}; "
@@ -116,16 +126,7 @@ def train(**options) -> None:
     )
 
 
-EVALUATE_EXAMPLES = """
-\b
-Examples:
-  insta-dm evaluate depth --pred runs/kitti/depth --gt data/synth/gt/depth --masks kitti_vis
-  insta-dm evaluate depth --kitti-raw /data/kitti_raw --pred predictions.npy --json
-  insta-dm evaluate pose --pred runs/kitti/poses --gt /data/kitti_odometry/poses
-"""
-
-
-@main.group(epilog=EVALUATE_EXAMPLES)
+@main.group(epilog=_examples("evaluate"))
 def evaluate() -> None:
     """Score depth maps and trajectories against ground truth."""
 
@@ -282,7 +283,7 @@ def evaluate_pose_command(pred, gt, align, snippet_length, segment_lengths, as_j
     click.echo(json.dumps(report, indent=2) if as_json else ev.format_poses(report))
 
 
-@main.command(epilog=EXAMPLES)
+@main.command(epilog=_examples("predict"))
 @click.option("--checkpoint", required=True, type=click.Path(), help="a RUN/checkpoints/*.pt file, or RUN (its newest)")
 @click.option(
     "--input", "input_", required=True, type=click.Path(), help="a vis-annotate dataset, a folder of frames, or a video"
@@ -300,8 +301,11 @@ def predict(checkpoint, input_, output, point_cloud, every, fov, device) -> None
 
     with user_errors():
         predictor = Predictor(checkpoint, device=device)
-        counts = run_prediction(predictor, read_input(input_, every=every, fov=fov), output, point_cloud=point_cloud)
-    click.echo(f"{sum(counts.values())} frame(s) of {len(counts)} sequence(s) -> {output} (depth/, color/, poses/)")
+        sequences = read_input(input_, every=every, fov=fov)
+        counts = run_prediction(predictor, sequences, output, point_cloud=point_cloud)
+    written = ["depth/", "color/", "poses/"]
+    written += ["objects/"] * any(seq.tracks is not None for seq in sequences) + ["points/"] * point_cloud
+    click.echo(f"{sum(counts.values())} frame(s) of {len(counts)} sequence(s) -> {output} ({', '.join(written)})")
 
 
 if __name__ == "__main__":

@@ -205,11 +205,12 @@ def build_model(cfg: TrainConfig) -> InstaDM:
     return InstaDM(depth_net, build_pose_net(), build_pose_net(), cfg.objective)
 
 
-def resolve_init(pretrained: str | None, arch: str = "resnet18") -> tuple[str | None, str]:
+def resolve_init(pretrained: str | None, arch: str = "resnet18", *, warn: bool = True) -> tuple[str | None, str]:
     """The encoder's starting weights: ``(weights file or "imagenet" or None, what config.json records)``.
 
     ``"auto"`` takes torchvision's cached ResNet-18 ImageNet file when it is there and otherwise says,
-    in one warning, that training starts from scratch and where the file would go.
+    in one warning (unless not ``warn``: the other processes of a torchrun job), that training
+    starts from scratch and where the file would go.
     """
     from insta_dm.models import imagenet_weights_file
 
@@ -219,7 +220,7 @@ def resolve_init(pretrained: str | None, arch: str = "resnet18") -> tuple[str | 
         path = imagenet_weights_file()
         if path.is_file():
             return str(path), f"imagenet: {path}"
-        log.warning(
+        (log.warning if warn else log.debug)(
             "no ImageNet ResNet-18 weights at %s: training starts from scratch (random weights); "
             "put torchvision's resnet18-f37072fd.pth there for the paper's start",
             path,

@@ -236,15 +236,14 @@ def predicted_samples(
     shown = Progress(sum(len(seq.stems) for seq in sequences), "predict depth", "frame", enabled=progress)
     for seq in sequences:
         for t, stem in enumerate(seq.stems):
-            shown.update()
             path = gt_dir / seq.name / f"{stem}.npy"
-            if not path.is_file():
-                continue
-            found += 1
-            gt = load_depth_map(path)
-            name = f"{seq.name}/{stem}"
-            pred = _resized(path, predictor.depth(seq.read(t)), gt.shape, "bilinear")
-            yield DepthSample(name, pred, gt, masks(name, gt.shape) if masks else None)
+            if path.is_file():
+                found += 1
+                gt = load_depth_map(path)
+                name = f"{seq.name}/{stem}"
+                pred = _resized(path, predictor.depth(seq.read(t)), gt.shape, "bilinear")
+                yield DepthSample(name, pred, gt, masks(name, gt.shape) if masks else None)
+            shown.update()  # after the frame's work, so that the rate is its own
     shown.close()
     if not found:
         example = f"{sequences[0].name}/{sequences[0].stems[0]}.npy" if sequences else "<seq>/<stem>.npy"

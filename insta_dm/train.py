@@ -93,6 +93,7 @@ class TrainSummary:
     epoch: int
     checkpoint: Path | None
     output: Path
+    main: bool = True  # rank 0 of a torchrun job (or the only process): the one that reports
 
 
 # ----------------------------------------------------------------------------------------------
@@ -333,7 +334,10 @@ def _train(
     dataset = _train_split(cfg)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    pretrained, init = resolve_init(cfg.pretrained, cfg.arch) if state is None else (None, "checkpoint")
+    if state is None:
+        pretrained, init = resolve_init(cfg.pretrained, cfg.arch, warn=world.main)
+    else:
+        pretrained, init = None, "checkpoint"
     torch.manual_seed(cfg.seed)  # identical initial weights in every process
     model = build_model(dataclasses.replace(cfg, pretrained=pretrained or "none")).to(world.device)
     optimizer = _optimizer(model, cfg)
@@ -445,7 +449,7 @@ def _train(
             raise TrainingInterrupted(signum, step, last)
     finally:
         logger.close()
-    return TrainSummary(step=step, epoch=step // cfg.epoch_size, checkpoint=last, output=run)
+    return TrainSummary(step=step, epoch=step // cfg.epoch_size, checkpoint=last, output=run, main=world.main)
 
 
 def _unwrapped(error: Exception) -> Exception:

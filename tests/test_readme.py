@@ -50,6 +50,14 @@ def cli_invocations(text: str) -> list[tuple[str, list[str]]]:
     return found
 
 
+def help_examples(program: str, path: list[str] | None = None) -> list[str]:
+    """The examples at the end of ``program PATH --help``, continuation lines joined."""
+    result = CliRunner().invoke(PROGRAMS[program], [*(path or []), "--help"])
+    assert result.exit_code == 0, result.output
+    _, _, tail = result.output.partition("Examples:\n")
+    return [" ".join(line.split()) for line in re.sub(r"\\\n\s*", " ", tail).splitlines() if line.strip()]
+
+
 def _resolve(group: click.Group, words: list[str]) -> tuple[click.Command, list[str], list[str]]:
     """The (sub)command ``words`` name, the names leading to it, and the words left."""
     command, path = group, []
@@ -89,7 +97,13 @@ def test_the_readme_names_commands():
     assert len(invocations) > 30
 
 
-@pytest.mark.parametrize("program,words", cli_invocations(README.read_text()), ids=lambda v: " ".join(v)[:60])
+#: The README's commands, and the examples every --help ends with.
+INVOCATIONS = cli_invocations(README.read_text()) + [
+    (program, shlex.split(example)[1:]) for program in PROGRAMS for example in help_examples(program)
+]
+
+
+@pytest.mark.parametrize("program,words", INVOCATIONS, ids=lambda v: " ".join(v)[:60])
 def test_each_readme_command_and_option_exists(program, words):
     command, path, rest = _resolve(PROGRAMS[program], words)
     shown = _help(program, path)
@@ -150,3 +164,13 @@ def test_the_parser_sees_through_continuations_and_comments():
     text = "```sh\n# a comment\nvis-annotate render out \\\n    --mp4   # MP4s\n```\n"
     assert shell_commands(text) == ["vis-annotate render out --mp4"]
     assert cli_invocations(text) == [("vis-annotate", ["render", "out", "--mp4"])]
+
+
+@pytest.mark.parametrize("program", sorted(PROGRAMS))
+def test_each_commands_help_ends_with_its_own_examples(program):
+    group = PROGRAMS[program]
+    every = help_examples(program)
+    assert len(every) >= 4
+    for name in group.list_commands(click.Context(group)):
+        own = [e for e in every if e.split()[1] == name]
+        assert help_examples(program, [name]) == own, name

@@ -19,24 +19,29 @@ from vis_annotate.flow.config import flow_fields
 from vis_annotate.models.config import segment_fields
 from vis_annotate.track.config import tracker_fields
 
-EXAMPLES = """
-\b
-Examples:
-  vis-annotate demo
-  vis-annotate synth data/synth --preset noisy
-  vis-annotate run --dataset folder --input data/synth/input --output out \\
-      --detections data/synth/detections.json --flow dis --tau 0.5
-  vis-annotate run --dataset kitti --input KITTI_RAW --output kitti_vis --tau 0.5
-  vis-annotate run --dataset kitti --input KITTI_RAW --output kitti_vis --device cuda \\
-      --precision fp16 --batch-size 8
-  vis-annotate run --dataset video --input dashcam.mp4 --output clip_vis --every 3 --fov 90
-  vis-annotate evaluate --gt data/synth/gt --results out/mots
-  vis-annotate status --output out
-  vis-annotate merge --output out
-  vis-annotate render out --seq seq0000 --flow --occlusion
-  vis-annotate view out --serve
-  vis-annotate fix out --edits out/edits/20261218-154500.json
-"""
+#: Every command's examples: the group's help lists them all, each command's help its own.
+_EXAMPLES = [
+    "vis-annotate demo",
+    "vis-annotate synth data/synth --preset noisy",
+    "vis-annotate run --dataset folder --input data/synth/input --output out \\\n"
+    "      --detections data/synth/detections.json --flow dis --tau 0.5",
+    "vis-annotate run --dataset kitti --input KITTI_RAW --output kitti_vis --tau 0.5",
+    "vis-annotate run --dataset kitti --input KITTI_RAW --output kitti_vis --device cuda \\\n"
+    "      --precision fp16 --batch-size 8",
+    "vis-annotate run --dataset video --input dashcam.mp4 --output clip_vis --every 3 --fov 90",
+    "vis-annotate evaluate --gt data/synth/gt --results out/mots",
+    "vis-annotate status --output out",
+    "vis-annotate merge --output out",
+    "vis-annotate render out --seq seq0000 --flow --occlusion",
+    "vis-annotate view out --serve",
+    "vis-annotate fix out --edits out/edits/20261218-154500.json",
+]
+
+
+def _examples(command: str | None = None) -> str:
+    """The help's epilog: the examples of ``command`` (every command's for None), unwrapped (``\\b``)."""
+    chosen = [e for e in _EXAMPLES if command is None or e.split()[1] == command]
+    return "\n\b\nExamples:\n" + "".join(f"  {e}\n" for e in chosen) if chosen else ""
 
 
 class UserError(click.ClickException):
@@ -183,7 +188,7 @@ def _config(dataset, input_, output, **kw):
         return resolve_config(dataset, input_, output, **kw)
 
 
-@click.group(epilog=EXAMPLES, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.group(epilog=_examples(), context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(package_name="vis-annotate")
 @click.option("-v", "--verbose", is_flag=True, help="log every step")
 def main(verbose: bool) -> None:
@@ -194,7 +199,31 @@ def main(verbose: bool) -> None:
     )
 
 
-@main.command(epilog=EXAMPLES)
+def _dry_run(cfg, shard: tuple[int, int], force: bool, discard_edits: bool) -> None:
+    """What `run` would do: the sequences it would annotate and skip, and the refusal it would
+    stop with where it would annotate sequences corrected by `vis-annotate fix` again."""
+    from vis_annotate.fix.record import EditsWouldBeLost, applied_edits, refuse_to_undo
+    from vis_annotate.run.plan import build_plan
+
+    plan = build_plan(cfg, shard, force=force)
+    frames = ""
+    if plan.frames:
+        mine = sum(plan.frames[p.name] for p in plan.todo + plan.skipped)
+        frames = f" ({mine} of {sum(plan.frames.values())} frames)"
+    click.echo(f"shard {shard[0]}/{shard[1]}{frames}: {len(plan.todo)} to annotate, {len(plan.skipped)} already done")
+    for planned in plan.todo:
+        if applied_edits(cfg.output, planned.name) and not discard_edits:
+            click.echo(f"  refuse   {planned.name} (corrected by `vis-annotate fix`)")
+        else:
+            click.echo(f"  annotate {planned.name}")
+    for planned in plan.skipped:
+        click.echo(f"  skip     {planned.name}")
+    try:
+        refuse_to_undo(cfg.output, [p.name for p in plan.todo], discard_edits)
+    except EditsWouldBeLost as e:
+        click.echo(f"the run would stop: {e}")
+
+@main.command(epilog=_examples("run"))
 @_run_options
 @click.option("--jobs", type=int, default=1, show_default=True, help="sequences annotated in parallel")
 @click.option(
@@ -222,20 +251,7 @@ def run(jobs, shard, shard_count, force, fail_fast, dry_run, discard_edits, **kw
     with _user_errors():
         shard_ = runner.parse_shard(shard, shard_count)
         if dry_run:
-            from vis_annotate.run.plan import build_plan
-
-            plan = build_plan(cfg, shard_, force=force)
-            frames = ""
-            if plan.frames:
-                mine = sum(plan.frames[p.name] for p in plan.todo + plan.skipped)
-                frames = f" ({mine} of {sum(plan.frames.values())} frames)"
-            click.echo(
-                f"shard {shard_[0]}/{shard_[1]}{frames}: {len(plan.todo)} to annotate, {len(plan.skipped)} already done"
-            )
-            for planned in plan.todo:
-                click.echo(f"  annotate {planned.name}")
-            for planned in plan.skipped:
-                click.echo(f"  skip     {planned.name}")
+            _dry_run(cfg, shard_, force, discard_edits)
             return
         summary = runner.run(
             cfg,
@@ -266,7 +282,7 @@ def run(jobs, shard, shard_count, force, fail_fast, dry_run, discard_edits, **kw
         sys.exit(1)
 
 
-@main.command(epilog=EXAMPLES)
+@main.command(epilog=_examples("status"))
 @_output_option
 def status(output) -> None:
     """Done / failed / pending sequences of the run in OUTPUT, across all shards."""
@@ -280,7 +296,7 @@ def status(output) -> None:
         )
 
 
-@main.command(epilog=EXAMPLES)
+@main.command(epilog=_examples("merge"))
 @_output_option
 def merge(output) -> None:
     """Write youtube_vis.json, train.txt/val.txt and manifest.json of the run in OUTPUT once all
@@ -301,7 +317,7 @@ def merge(output) -> None:
     click.echo(f"dataset files written to {plan.cfg.output}")
 
 
-@main.command(epilog=EXAMPLES)
+@main.command(epilog=_examples("evaluate"))
 @click.option(
     "--gt",
     "gt_dir",
@@ -326,7 +342,7 @@ def evaluate(gt_dir, results_dir, as_json) -> None:
     click.echo(json.dumps(scores, indent=2) if as_json else format_scores(scores))
 
 
-@main.command(epilog=EXAMPLES)
+@main.command(epilog=_examples("synth"))
 @click.argument("out", type=click.Path(file_okay=False))
 @click.option(
     "--preset",
@@ -365,7 +381,7 @@ def synth(out, preset, sequences, frames, height, width, seed, overwrite) -> Non
     click.echo(f"wrote {sequences} sequence(s) of {frames} frames to {out} ({preset})")
 
 
-@main.command(epilog=EXAMPLES)
+@main.command(epilog=_examples("demo"))
 @click.option("--out", default="demo", show_default=True, type=click.Path(file_okay=False), help="working folder")
 @click.option("--preset", default="noisy", show_default=True, help="synthetic scene preset")
 @click.option("--sequences", type=int, default=3, show_default=True)
@@ -408,13 +424,21 @@ DEMO_RECORD = "demo.json"
 
 def _check_demo_folder(root: Path, options: dict, overwrite: bool) -> None:
     """Refuse (without ``overwrite``) to replace OUT/synth or OUT/dataset unless an earlier demo
-    with the same options made them (it would write the same files again).
+    with the same options made them (it would write the same files again), and to write into a
+    dataset of `vis-annotate run`.
 
     Raises:
         FileExistsError: names what is there and who made it.
     """
+    if overwrite:
+        return
+    if (root / ".state").is_dir():
+        raise FileExistsError(
+            f"{root} is a dataset `vis-annotate run` wrote: the demo would add its synth/ and dataset/ to it; "
+            "choose another --out (or pass --overwrite to write them there anyway)"
+        )
     present = [name for name in ("synth", "dataset") if (root / name).exists()]
-    if not present or overwrite:
+    if not present:
         return
     try:
         recorded = json.loads((root / DEMO_RECORD).read_text())
@@ -433,7 +457,7 @@ def _check_demo_folder(root: Path, options: dict, overwrite: bool) -> None:
     )
 
 
-@main.command(epilog=EXAMPLES)
+@main.command(epilog=_examples("render"))
 @click.argument("out", type=click.Path(file_okay=False))
 @click.option("--seq", "names", multiple=True, help="a sequence to render (repeatable; default: all)")
 @click.option("--mp4", is_flag=True, help="one MP4 per sequence (OUT/render/<seq>.mp4) instead of JPEG frames")
@@ -462,7 +486,7 @@ def render(out, names, mp4, flow, occlusion, fps, dest, jobs) -> None:
         click.echo(f"wrote {path}")
 
 
-@main.command(epilog=EXAMPLES)
+@main.command(epilog=_examples("view"))
 @click.argument("out", type=click.Path(file_okay=False))
 @click.option(
     "--serve",
@@ -502,7 +526,7 @@ def view(out, port, max_width, jobs) -> None:
             pass
 
 
-@main.command(epilog=EXAMPLES)
+@main.command(epilog=_examples("fix"))
 @click.argument("out", type=click.Path(file_okay=False))
 @click.option(
     "--edits",

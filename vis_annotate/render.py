@@ -329,13 +329,23 @@ class _Mp4Writer:
         self.size = (width + width % 2, height + height % 2)
         path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.mp4")
-        for fourcc, codec in MP4_CODECS:
-            self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*fourcc), fps, self.size)
-            if self.writer.isOpened():
-                self.codec = codec
-                break
-            self.writer.release()
-        else:
+        # A codec this OpenCV lacks is expected: OpenCV's lines about it ("[ERROR] ... Failed to
+        # initialize VideoWriter") are silenced while the codecs are tried, FFmpeg's ("Could not open
+        # codec h264_...") for the process unless the user set OPENCV_FFMPEG_LOGLEVEL (FFmpeg reads
+        # it once, when OpenCV first uses it).
+        os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+        level = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+        try:
+            for fourcc, codec in MP4_CODECS:
+                self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*fourcc), fps, self.size)
+                if self.writer.isOpened():
+                    self.codec = codec
+                    break
+                self.writer.release()
+        finally:
+            cv2.utils.logging.setLogLevel(level)
+        if not self.writer.isOpened():
             self.tmp.unlink(missing_ok=True)
             raise ValueError(
                 f"{path}: this OpenCV ({cv2.__version__}) cannot encode MP4 (none of "

@@ -28,6 +28,7 @@ def test_predict_on_an_annotated_dataset(small_checkpoint, small_vis_dataset, tm
     args = ["predict", "--checkpoint", str(small_checkpoint), "--input", str(small_vis_dataset), "--output", str(out)]
     result = CliRunner().invoke(main, [*args, "--point-cloud", "--device", "cpu"])
     assert result.exit_code == 0, result.output
+    assert result.output.strip().endswith("(depth/, color/, poses/, objects/, points/)"), result.output
     sequences = sorted(p.name for p in (small_vis_dataset / "image").iterdir())
     for seq in sequences:
         stems = sorted(p.stem for p in (small_vis_dataset / "image" / seq).glob("*.jpg"))
@@ -65,7 +66,7 @@ def test_predict_on_a_frame_folder_without_instances(small_checkpoint, small_vis
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 0, result.output
     assert len(list((out / "depth" / "clip").glob("*.npy"))) == 8
-    assert not (out / "objects").exists()
+    assert not (out / "objects").exists() and result.output.strip().endswith("(depth/, color/, poses/)")
     assert read_poses(out / "poses" / "clip.txt").shape == (8, 4, 4)
 
 

@@ -201,6 +201,9 @@ def test_one_ddp_step_with_two_cpu_processes(dataset, tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert result.returncode == 0, result.stderr[-3000:]
+    # Rank 0 reports, once: not the other process's summary (it saved no checkpoint) or its warnings.
+    assert result.stdout.count("trained to step 1") == 1 and "checkpoint: None" not in result.stdout, result.stdout
+    assert result.stderr.count("no ImageNet ResNet-18 weights") <= 1, result.stderr[-3000:]
     state = load_checkpoint(list_checkpoints(run_dir)[-1][1])
     assert state["step"] == 1 and len(state["rng"]) == 2  # both processes' generators
     assert [r["step"] for r in _rows(run_dir)] == [1]

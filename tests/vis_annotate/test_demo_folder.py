@@ -36,3 +36,11 @@ def test_demo_leaves_a_folder_another_command_made(tmp_path):
     assert result.exit_code == 0, result.output
     result = _demo(out)
     assert result.exit_code == 2 and "made by another command" in result.output
+
+
+def test_demo_is_not_written_into_a_dataset_of_run(tmp_path):
+    out = tmp_path / "data"
+    (out / ".state").mkdir(parents=True)  # what `vis-annotate run` leaves in its output
+    result = _demo(out)
+    assert result.exit_code == 2 and "is a dataset `vis-annotate run` wrote" in result.output
+    assert sorted(p.name for p in out.iterdir()) == [".state"]

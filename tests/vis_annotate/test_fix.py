@@ -450,12 +450,18 @@ def test_a_later_run_keeps_fixed_sequences_or_refuses(out, built, tmp_path):
     manifest = json.loads((out / "manifest.json").read_text())
     assert len(manifest["edits"]) == 1 and manifest["sequences"][SEQ]["edits"]
 
-    refused = rf"{SEQ} were corrected by `vis-annotate fix` \(.*e\.json\).*--discard-edits"
+    refused = rf"{SEQ} was corrected by `vis-annotate fix` \(.*e\.json\).*--discard-edits"
     with pytest.raises(EditsWouldBeLost, match=refused):
         run(cfg, force=True, progress=False)
-    result = CliRunner().invoke(main, ["run", "--input", str(synth / "input"), "--output", str(out),
-                                       "--detections", str(synth / "detections.json"), "--force"])  # fmt: skip
+    detections = str(synth / "detections.json")
+    args = ["run", "--input", str(synth / "input"), "--output", str(out), "--detections", detections]
+    result = CliRunner().invoke(main, [*args, "--force"])
     assert result.exit_code == 2 and "--discard-edits" in result.output
+    # The dry run says so too, instead of listing the sequence as one to annotate.
+    result = CliRunner().invoke(main, [*args, "--force", "--dry-run"])
+    assert result.exit_code == 0, result.output
+    assert f"refuse   {SEQ} (corrected by `vis-annotate fix`" in result.output
+    assert "the run would stop" in result.output and "--discard-edits" in result.output
     summary = run(cfg, force=True, discard_edits=True, progress=False)
     assert sorted(summary.done) == [SEQ, "seq0001"]
     assert len(tracks(out)) == 7 and "edits" not in json.loads((out / ".state" / SEQ / "done.json").read_text())

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import itertools
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -186,6 +188,17 @@ def test_mp4_has_every_frame_at_an_even_size(tmp_path):
     capture.release()
     assert shapes == [(2 * H, W + 1, 3)] * FRAMES
     assert not list(path.parent.glob(".*tmp*"))
+
+
+def test_mp4_codecs_tried_and_missing_print_no_errors(tmp_path):
+    # In a process of its own: FFmpeg reads its log level once, when OpenCV first uses it.
+    root = write_tiny_dataset(tmp_path)
+    result = subprocess.run(
+        [sys.executable, "-m", "vis_annotate.cli", "render", str(root), "--mp4"], capture_output=True, text=True
+    )
+    assert result.returncode == 0, result.stderr
+    assert (root / "render" / "seqA.mp4").is_file()
+    assert "ERROR" not in result.stderr and "Could not" not in result.stderr, result.stderr
 
 
 def test_missing_and_mismatched_files_are_named(tmp_path):

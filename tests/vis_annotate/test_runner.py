@@ -472,3 +472,15 @@ def test_run_with_maskrcnn_and_raft_from_local_weights(tmp_path):
     assert len(list((out / "flow_f" / "seq0000").glob("*.flo"))) == 2
     manifest = json.loads((out / "manifest.json").read_text())
     assert {"torch", "torchvision"} <= set(manifest["versions"])
+
+
+def test_a_run_refused_at_setup_records_nothing(synth, tmp_path, monkeypatch):
+    # RAFT's weights are missing: the run stops before it starts, and `status` does not report a
+    # run of pending sequences that never began.
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))
+    out = tmp_path / "out"
+    with pytest.raises(FileNotFoundError, match="never downloaded"):
+        run(config(synth, out, flow="raft"), progress=False)
+    assert not (out / STATE / "run.json").exists() and not list((out / STATE).glob("run-*-of-*.json"))
+    result = CliRunner().invoke(main, ["status", "--output", str(out)])
+    assert result.exit_code == 2 and "holds no vis-annotate run" in result.output

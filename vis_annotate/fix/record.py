@@ -64,9 +64,9 @@ def refuse_to_undo(out: str | Path, names: Iterable[str], discard: bool = False)
     if fixed and not discard:
         first = sorted(fixed)[0]
         files = sorted({e.get("file", "?") for e in fixed[first]})
-        more = f" and {len(fixed) - 1} other sequence(s)" if len(fixed) > 1 else ""
+        more = f" and {len(fixed) - 1} other sequence(s) were" if len(fixed) > 1 else " was"
         raise EditsWouldBeLost(
-            f"{out}: {first}{more} were corrected by `vis-annotate fix` ({', '.join(files)}); annotating them again "
+            f"{out}: {first}{more} corrected by `vis-annotate fix` ({', '.join(files)}); annotating them again "
             "would drop the corrections: run without --force and with the options of the first run to keep them, "
             "or pass --discard-edits (then apply the edits again only if the tracks stay the same)"
         )

@@ -164,15 +164,16 @@ def run(
     recover_fixes(cfg.output)
     plan = build_plan(cfg, shard, force=force)
     refuse_to_undo(cfg.output, [p.name for p in plan.todo], discard_edits)
+    stages = None
+    if plan.todo:  # before the run is recorded: a run refused here leaves the output as it was
+        check_setup(cfg, plan.todo)
+        stages = describe(cfg)  # here, once: the workers record it without hashing the weights again
     record = run_record(cfg, shard, jobs)
     write_json(Path(cfg.output) / STATE / RUN_RECORD, record, indent=2)
     write_json(Path(cfg.output) / STATE / f"run-{shard[0]}-of-{shard[1]}.json", record, indent=2)
     if plan.skipped:
         log.info("%d sequence(s) already done with this configuration: skipped", len(plan.skipped))
-    stages = None
     if plan.todo:
-        check_setup(cfg, plan.todo)
-        stages = describe(cfg)  # here, once: the workers record it without hashing the weights again
         retract(cfg.output, [p.name for p in plan.todo])
 
     outcomes: dict[str, list[str]] = {"done": [], "failed": [], "skipped": [], "busy": []}
