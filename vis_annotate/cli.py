@@ -12,12 +12,16 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from vis_annotate.flow.config import flow_fields
 from vis_annotate.models.config import segment_fields
 from vis_annotate.track.config import tracker_fields
+
+if TYPE_CHECKING:
+    from vis_annotate.config import RunConfig
 
 #: Every command's examples: the group's help lists them all, each command's help its own.
 _EXAMPLES = [
@@ -199,7 +203,7 @@ def main(verbose: bool) -> None:
     )
 
 
-def _dry_run(cfg, shard: tuple[int, int], force: bool, discard_edits: bool) -> None:
+def _dry_run(cfg: RunConfig, shard: tuple[int, int], force: bool, discard_edits: bool) -> None:
     """What `run` would do: the sequences it would annotate and skip, and the refusal it would
     stop with where it would annotate sequences corrected by `vis-annotate fix` again."""
     from vis_annotate.fix.record import EditsWouldBeLost, applied_edits, refuse_to_undo
@@ -222,6 +226,7 @@ def _dry_run(cfg, shard: tuple[int, int], force: bool, discard_edits: bool) -> N
         refuse_to_undo(cfg.output, [p.name for p in plan.todo], discard_edits)
     except EditsWouldBeLost as e:
         click.echo(f"the run would stop: {e}")
+
 
 @main.command(epilog=_examples("run"))
 @_run_options
