@@ -36,7 +36,8 @@ class TrackerConfig:
     """Settings of :class:`~vis_annotate.track.MaskTracker`, checked when made.
 
     Attributes:
-        tau: minimum affinity (IoU) to link a track and a detection; strict ``>`` as in the paper.
+        tau: minimum affinity (IoU) to link a track and a detection; strict ``>`` as in the paper
+            (pairs down to ``tau_leftover`` link too, at ``leftover_weight`` of their score).
         max_lost: frames a track may go unmatched and still be re-linked.
         min_hits: tracks matched in fewer frames are dropped (isolated false detections).
         motion: use the motion cues besides the paper's flow warp: the median-flow shift, the
