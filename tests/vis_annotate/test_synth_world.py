@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import subprocess
+import sys
 from collections import defaultdict
 
 import cv2
@@ -452,3 +454,19 @@ class TestFiles:
         assert sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()) == sorted(expected)
         bad = CliRunner().invoke(main, ["synth", str(tmp_path / "x"), "--preset", "foggy"])
         assert bad.exit_code == 2 and "unknown preset 'foggy'" in bad.output
+
+
+def test_a_street_is_built_where_rounding_puts_a_station_at_a_side_streets_edge():
+    # Seed 14's second sequence of 60 frames: a building station past a side street came out
+    # 65.435 - 59.935 < 5.5 m from it in floating point, and the building loop stayed there for ever
+    # (`vis-annotate synth --preset driving --seed 14` never finished). In a process of its own,
+    # so that a regression fails here instead of hanging the suite.
+    code = (
+        "import numpy as np; from vis_annotate.synth.driving.street import make_street; "
+        "from vis_annotate.synth.driving.presets import as_driving_config; "
+        "layout = make_street(np.random.default_rng([14, 1, 0]), as_driving_config('driving'), 60); "
+        "print(len(layout.buildings))"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert int(result.stdout) > 20

@@ -219,8 +219,11 @@ class _Street:
             station = self.start
             while station < self.end:
                 blocked = self.intersections[np.abs(self.intersections - station) < SIDE_STREET / 2 + 0.5]
-                if blocked.size:
-                    station = float(blocked.max()) + SIDE_STREET / 2 + 0.5
+                after = float(blocked.max()) + SIDE_STREET / 2 + 0.5 if blocked.size else station
+                # Rounding can leave the station just past a side street "within reach" of it
+                # again (65.435 - 59.935 < 5.5): it is past, and the next building starts there.
+                if after > station:
+                    station = after
                     continue
                 following = self.intersections[self.intersections > station]
                 room = float(following[0]) - SIDE_STREET / 2 - station if following.size else np.inf
