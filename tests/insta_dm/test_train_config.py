@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
+from fresh_python import python_stdout
 
 
 def test_predict_does_not_import_the_training_loop():
     code = "import sys, insta_dm.predict, insta_dm.cli; print('insta_dm.train' in sys.modules)"
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == "False"
+    assert python_stdout(code).strip() == "False"
 
 
 def test_help_loads_without_torch():
@@ -20,9 +17,7 @@ def test_help_loads_without_torch():
         "r = [CliRunner().invoke(main, a) for a in helps]; "
         "print([x.exit_code for x in r], 'torch' in sys.modules)"
     )
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == "[0, 0, 0] False"
+    assert python_stdout(code).strip() == "[0, 0, 0] False"
 
 
 def _command_defaults() -> dict:

@@ -5,14 +5,13 @@ from __future__ import annotations
 import json
 import logging
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from fresh_python import python_stdout
 from official_loader import associate_like_official, load_scene_like_official
 from synth_runs import dataset_files
 from synth_runs import synth_config as config
@@ -361,8 +360,7 @@ def test_config_routes_tracker_settings_and_reads_back_from_json(synth, tmp_path
 
 def test_help_does_not_import_torch():
     code = "import sys; from vis_annotate.cli import main; import vis_annotate.run.runner; print('torch' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False"
+    assert python_stdout(code).strip() == "False"
 
 
 def test_presets_load_from_the_package():

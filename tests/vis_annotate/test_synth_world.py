@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import subprocess
-import sys
 from collections import defaultdict
 
 import cv2
@@ -14,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
+from fresh_python import python_stdout
 from pycocotools.coco import COCO
 
 from insta_dm.geometry import inverse_warp_with_depth
@@ -467,6 +466,4 @@ def test_a_street_is_built_where_rounding_puts_a_station_at_a_side_streets_edge(
         "layout = make_street(np.random.default_rng([14, 1, 0]), as_driving_config('driving'), 60); "
         "print(len(layout.buildings))"
     )
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
-    assert int(result.stdout) > 20
+    assert int(python_stdout(code)) > 20
