@@ -60,6 +60,27 @@ def test_no_vis_annotate_module_imports_insta_dm():
     assert {m: ts for m, ts in offenders.items() if m.startswith("vis_annotate") and ts} == {}
 
 
+#: What insta_dm may import of vis_annotate (docs/ARCHITECTURE.md, "The seam"): what both tools
+#: share, nothing of the annotation itself.
+SEAM = {
+    "vis_annotate.errors",
+    "vis_annotate.models.weights",
+    "vis_annotate.progress",
+    "vis_annotate.run.lock",
+    "vis_annotate.sources",
+    "vis_annotate.sources.kitti",
+    "vis_annotate.writers.atomic",
+    "vis_annotate.writers.mots",
+}
+
+
+def test_insta_dm_imports_of_vis_annotate_only_what_architecture_md_names():
+    used = {t for m, ts in graph().items() if m.startswith("insta_dm") for t in ts if t.startswith("vis_annotate")}
+    assert used == SEAM  # a new import: name it in the seam's paragraph, or keep the annotation out
+    documented = (ROOT / "docs" / "ARCHITECTURE.md").read_text().split("**The seam.**", 1)[1].split("\n\n", 1)[0]
+    assert [m for m in sorted(SEAM) if f"`{m}`" not in documented] == []
+
+
 def test_no_import_cycles():
     edges = graph()
     # Tarjan's strongly connected components: a component of more than one module is a circle.
