@@ -327,6 +327,26 @@ def test_manifest_records_the_file_and_a_second_application_changes_nothing(out,
     assert snapshot(out) == before
 
 
+def test_the_dataset_files_keep_the_class_list_and_coco_instances_follows_the_edit(built, tmp_path):
+    from pycocotools.coco import COCO
+
+    from vis_annotate.writers.ytvis import merge_ytvis
+    from vis_annotate.writers.ytvis_classes import relabel
+
+    out = tmp_path / "out2019"
+    assert run(synth_config(built[1], out, ytvis_classes="2019", **TRACKS), progress=False).merged
+    fix(out, edit_file(tmp_path / "e.json", {"op": "delete_track", "sequence": SEQ, "track": 1}))
+    names = sorted(json.loads((out / "manifest.json").read_text())["sequences"])
+    parts = [json.loads((out / ".state" / n / "ytvis.json").read_text()) for n in names]
+    expected, dropped = relabel(merge_ytvis(parts), "2019")
+    assert json.loads((out / "youtube_vis.json").read_text()) == expected
+    assert len(expected["categories"]) == 40  # the 2019 list, not COCO's ids
+    assert json.loads((out / "manifest.json").read_text())["ytvis_classes"] == {"scheme": "2019", "dropped": dropped}
+    coco = COCO(str(out / "coco_instances.json"))  # the reference reader
+    edited = [a for a in coco.dataset["annotations"] if coco.imgs[a["image_id"]]["file_name"].startswith(SEQ + "/")]
+    assert len(edited) == sum(len(masks) for masks in tracks(out).values())  # a mask per track and frame, as now
+
+
 def test_bad_edits_are_one_line_and_write_nothing(out, tmp_path):
     before = snapshot(out)
     t = tracks(out)

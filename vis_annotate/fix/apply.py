@@ -4,8 +4,9 @@ everything made from the tracks, in agreement.
 Per edited sequence: ``instances/<seq>/*.png`` (only the frames whose ids change),
 ``segmentation/<seq>/*.npy`` (only frames whose masks change), ``mots/<seq>.txt``,
 ``.state/<seq>/ytvis.json``, ``tracks.json`` and ``done.json`` (track counts, the review list without
-the entries the edits settled, the edits applied). Then ``youtube_vis.json`` and ``manifest.json``
-(with the edit files under ``edits``), and the viewer's data when ``OUT/viewer`` exists. Frames,
+the entries the edits settled, the edits applied). Then ``youtube_vis.json`` (in the class list the
+dataset was merged with), ``coco_instances.json`` and ``manifest.json`` (with the edit files under
+``edits``), and the viewer's data when ``OUT/viewer`` exists. Frames,
 flows and the split do not depend on tracks and stay.
 
 How it stays safe:
@@ -17,8 +18,9 @@ How it stays safe:
   the moves are made (``done.json`` last) and the journal removed. A kill before the journal leaves
   the sequence as it was (its staging folder is removed by the next fix or run); a kill after it
   is completed by the next ``fix`` or ``run`` (:func:`recover`) before they read anything.
-  ``manifest.json`` and ``youtube_vis.json`` are set aside before the first sequence is committed
-  and written again after the last one, so they never describe a sequence half way.
+  ``manifest.json``, ``youtube_vis.json`` and ``coco_instances.json`` are set aside before the first
+  sequence is committed and written again after the last one, so they never describe a sequence
+  half way.
 - **Idempotent.** A sequence's ``done.json`` lists the SHA-256 of each edit file applied to it;
   applying the same file again leaves that sequence alone (and writes nothing when no sequence is
   left to edit). A kill between two sequences is finished by applying the file again.
@@ -44,13 +46,14 @@ from vis_annotate.fix.edits import EditError, EditFile, read_edits, tracks_diges
 from vis_annotate.fix.record import EDITS_LOG, applied_edits, edits_log
 from vis_annotate.fix.sequence import SequenceTracks, read_json, read_sequence
 from vis_annotate.run.lock import LockedError, acquire, wait_for
+from vis_annotate.run.merge import write_annotation_files
 from vis_annotate.run.sequence import track_stats
 from vis_annotate.writers.atomic import write_json
 from vis_annotate.writers.instadm import segmentation_stack, write_segmentation
 from vis_annotate.writers.instance_map import instance_map, read_instance_map, write_instance_map
 from vis_annotate.writers.mots import write_mots
 from vis_annotate.writers.tracks import write_tracks
-from vis_annotate.writers.ytvis import merge_ytvis, ytvis_sequence
+from vis_annotate.writers.ytvis import ytvis_sequence
 
 __all__ = ["FixSummary", "fix", "recover"]
 
@@ -73,7 +76,8 @@ class FixSummary:
         fixed: sequence -> number of its edits applied now.
         already: sequences this file had been applied to before (left alone).
         ids: sequence -> {track id before: after} of the sequences fixed now.
-        dataset_files: whether ``manifest.json`` and ``youtube_vis.json`` were written.
+        dataset_files: whether ``manifest.json``, ``youtube_vis.json`` and ``coco_instances.json``
+            were written.
         viewer: whether the viewer's data was written again.
     """
 
@@ -210,9 +214,15 @@ def _base_manifest(out: Path) -> tuple[dict, Path]:
 def _write_dataset_files(out: Path, manifest: dict) -> None:
     names = sorted(manifest.get("sequences") or {})
     parts = [read_json(out / STATE / n / "ytvis.json") for n in names]
-    write_json(out / "youtube_vis.json", merge_ytvis(parts))
+    # The class list the dataset was merged with (a manifest older than the option: COCO ids).
+    scheme = (manifest.get("ytvis_classes") or {}).get("scheme") or "coco"
+    dropped = write_annotation_files(out, parts, scheme)
     sequences = {n: read_json(out / STATE / n / "done.json") for n in names}
-    manifest = manifest | {"sequences": sequences, "edits": edits_log(out)}
+    manifest = manifest | {
+        "sequences": sequences,
+        "edits": edits_log(out),
+        "ytvis_classes": {"scheme": scheme, "dropped": dropped},
+    }
     totals = dict(manifest.get("totals") or {})
     totals["tracks"] = sum(s.get("tracks", 0) for s in sequences.values())
     manifest["totals"] = totals
@@ -265,7 +275,8 @@ def fix(out: str | Path, edits: str | Path, *, check: bool = False, viewer: bool
     with wait_for(out / STATE / _MERGE_LOCK, _MERGE_WAIT_S):
         if manifest_path.name == "manifest.json":
             write_json(out / STATE / SET_ASIDE, manifest)
-            for file in ("manifest.json", "youtube_vis.json"):  # manifest first: it says the dataset is whole
+            # The manifest first: it says the dataset is whole.
+            for file in ("manifest.json", "youtube_vis.json", "coco_instances.json"):
                 (out / file).unlink(missing_ok=True)
         for name in todo:
             try:

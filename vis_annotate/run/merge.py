@@ -31,7 +31,7 @@ from vis_annotate.writers.split import split_sequences, write_split
 from vis_annotate.writers.ytvis import merge_ytvis
 from vis_annotate.writers.ytvis_classes import relabel
 
-__all__ = ["DATASET_FILES", "merge", "retract", "empty_sequences", "dataset_warnings"]
+__all__ = ["DATASET_FILES", "merge", "retract", "write_annotation_files", "empty_sequences", "dataset_warnings"]
 
 log = logging.getLogger(__name__)
 
@@ -143,12 +143,23 @@ def merge(plan: RunPlan) -> bool:
     return True
 
 
-def _write(plan: RunPlan, out: Path, parts: dict[str, dict], failed_names: list[str]) -> None:
-    cfg, done = plan.cfg, sorted(parts)
-    ytvis = merge_ytvis(parts.values())
-    relabelled, dropped = relabel(ytvis, cfg.ytvis_classes)
+def write_annotation_files(out: Path, parts: Iterable[dict], scheme: str) -> dict[str, int]:
+    """``youtube_vis.json`` (in the class list ``scheme``, ``--ytvis-classes``) and
+    ``coco_instances.json`` (COCO ids) of the sequences' YouTube-VIS ``parts``; returns the tracks
+    the class list left out, per COCO class name. ``merge`` and ``vis-annotate fix`` write them here."""
+    ytvis = merge_ytvis(parts)
+    relabelled, dropped = relabel(ytvis, scheme)
     write_json(out / "youtube_vis.json", relabelled)
     write_json(out / "coco_instances.json", coco_instances(ytvis))
+    return dropped
+
+
+def _write(plan: RunPlan, out: Path, parts: dict[str, dict], failed_names: list[str]) -> None:
+    cfg, done = plan.cfg, sorted(parts)
+    # The old manifest goes first: a merge killed before its new one must not leave it vouching
+    # for the files being rewritten.
+    (out / "manifest.json").unlink(missing_ok=True)
+    dropped = write_annotation_files(out, parts.values(), cfg.ytvis_classes)
     held_out = sorted(eigen_test_sequences(done)) if cfg.exclude_eigen_test else []
     train, val = split_sequences(done, cfg.val_fraction, held_out=held_out)
     write_split(out, train, val)
