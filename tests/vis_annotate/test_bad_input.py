@@ -336,6 +336,14 @@ def ann(segmentation, **kw) -> dict:
             '[{"id": 5, "image_id": 1, "category_id": 3, "segmentation": [], "score": NaN}]}',
             r"annotation 5: category_id must be an integer and score a number",
         ),
+        *(
+            (
+                '{"images": [{"id": 1, "file_name": "s/0.png"}], "annotations": '
+                f'[{{"id": 5, "image_id": 1, "category_id": 3, "segmentation": [], "score": {score}}}]}}',
+                rf"annotation 5: category_id must be an integer and score a number in \[0, 1\], got 3 and {got}",
+            )
+            for score, got in (('"0.7"', "'0.7'"), ("87", "87"), ("-0.1", "-0.1"), ("true", "True"))
+        ),
     ],
 )
 def test_a_malformed_detections_file_is_named(tmp_path, content, message):
@@ -433,6 +441,21 @@ def test_bad_options_are_one_line_before_anything_is_written(synth, data, tmp_pa
     assert "Traceback" not in result.output and not (out / "image").exists()
 
 
+@pytest.mark.parametrize(
+    "class_map, message",
+    [
+        ({3: 1, 10: 6}, r"\[classes\] maps COCO categories \[10\], which are not among the moving classes kept"),
+        ({3: 0}, r"\[classes\] gives class ids \{3: 0\}: a class id must be in 1..64 and not 10"),
+        ({3: 1, 8: 10}, r"\[classes\] gives class ids \{8: 10\}"),
+        ({3: 66}, r"larger ids overflow the uint16 id maps"),
+    ],
+)
+def test_a_class_map_the_writers_cannot_write_is_refused_at_once(tmp_path, class_map, message):
+    # Else a COCO id the writers lack fails the merge after every sequence; class 0 writes background.
+    with pytest.raises(ValueError, match=message):
+        resolve_config("folder", tmp_path, tmp_path / "out", class_map=class_map)
+
+
 def test_more_tracks_than_kitti_mots_holds_names_the_file(tmp_path):
     from vis_annotate.instances import TrackedInstances
 
@@ -481,4 +504,19 @@ def test_a_short_polygon_beside_others_is_dropped_from_its_annotation(tmp_path, 
     assert mask[2:8, 3:9].all() and mask.sum() > box().sum()  # both real polygons drawn
     assert [r.getMessage() for r in caplog.records] == [
         f"{path}: annotation 21 of s/0.png: 2 of its 4 polygons have fewer than 3 points: dropped"
+    ]
+
+
+def test_crowd_regions_and_masks_of_no_pixel_are_skipped_with_a_warning(tmp_path, caplog):
+    crowd = ann(rle.encode_uncompressed(box()), id=31)  # crowd regions come as uncompressed RLE
+    nothing = ann(rle.encode(np.zeros((20, 30), bool)), id=32)
+    outside = ann([[40, 40, 50, 40, 50, 50]], id=33)  # a polygon beyond the 30x20 frame
+    anns = [crowd | {"iscrowd": 1}, nothing, outside, ann(rle.encode(box()), id=34, iscrowd=0)]
+    path = detections_file(tmp_path / "d.json", anns)
+    with caplog.at_level("WARNING", logger="vis_annotate.models.segment"):
+        dets = CocoJsonSegmenter(path).lookup("s/0.png", 20, 30)
+    assert len(dets.masks) == 1 and dets.masks[0].sum() == box().sum()  # annotation 34 only
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{path}: 1 annotation(s) with iscrowd set skipped: a crowd region is many objects, not one to track",
+        f"{path}: annotation(s) [32, 33] of s/0.png skipped: their masks cover no pixel",
     ]

@@ -52,7 +52,7 @@ _NAME_ALIASES = {"pedestrian": "person", "motorbike": "motorcycle", "bike": "bic
 
 #: The version of this stage's code, part of every sequence's digest: bump it by hand when a change
 #: makes the stage's output differ, so that sequences made before are annotated again on resume.
-CODE_VERSION = 2  # 2: polygons of fewer than three points skipped
+CODE_VERSION = 3  # 2: polygons of fewer than three points skipped; 3: crowd regions, masks of no pixel
 
 log = logging.getLogger(__name__)
 
@@ -76,10 +76,11 @@ class CocoJsonSegmenter:
     ``images[]`` carry a unique ``id`` and ``file_name`` ``<seq>/<frame file>`` (and optionally the
     frame file's ``height`` and ``width``); ``annotations[]`` carry ``image_id``, ``category_id``,
     ``segmentation`` (RLE with compressed or uncompressed counts, or polygons) and
-    optionally ``score`` (1.0 when absent). Masks are in the pixels of the frame files, and are then
-    cropped and resized (nearest) as the frames are, or in the pixels of the frames as written to
-    ``image/`` (a segmenter run on those), and are then taken as they are. A mask of any other size
-    is an error, never stretched.
+    optionally ``score`` (in [0, 1]; 1.0 when absent). Crowd regions (``iscrowd`` set) and masks
+    that cover no pixel are skipped with a warning. Masks are in the pixels of the frame files, and
+    are then cropped and resized (nearest) as the frames are, or in the pixels of the frames as
+    written to ``image/`` (a segmenter run on those), and are then taken as they are. A mask of any
+    other size is an error, never stretched.
 
     ``category_id`` is a COCO id, unless the file has ``categories[]`` that name its ids (a
     segmenter's own label map, 1 = car, 2 = person): then each id means the COCO category of its
@@ -120,11 +121,21 @@ class CocoJsonSegmenter:
         if not isinstance(data["annotations"], list):
             raise ValueError(f"{self.path}: 'annotations' must be a list, got {type(data['annotations']).__name__}")
         to_coco = self._category_map(data.get("categories"))
+        crowds = 0
         for ann in data["annotations"]:
             self._check_annotation(ann, ids)
+            if ann.get("iscrowd"):
+                crowds += 1
+                continue
             if to_coco is not None:
                 ann = self._to_coco(ann, to_coco)
             self._anns[ann["image_id"]].append(ann)
+        if crowds:
+            log.warning(
+                "%s: %d annotation(s) with iscrowd set skipped: a crowd region is many objects, not one to track",
+                self.path,
+                crowds,
+            )
         if not self._images:
             raise ValueError(f"{self.path}: lists no images (expected entries with file_name '<seq>/<frame file>')")
         self._sequence: Sequence | None = None
@@ -195,14 +206,11 @@ class CocoJsonSegmenter:
             raise ValueError(f"{self.path}: annotation {str(ann)[:200]} lacks image_id, category_id or segmentation")
         if ann["image_id"] not in ids:
             raise ValueError(f"{self.path}: annotation {ann.get('id')} refers to unknown image_id {ann['image_id']}")
-        try:
-            valid = int(ann["category_id"]) == ann["category_id"] and math.isfinite(float(ann.get("score", 1.0)))
-        except (TypeError, ValueError):
-            valid = False
-        if not valid:
+        cat, score = ann["category_id"], ann.get("score", 1.0)
+        if not (_is_number(cat) and int(cat) == cat and _is_number(score) and 0.0 <= score <= 1.0):
             raise ValueError(
-                f"{self.path}: annotation {ann.get('id')}: category_id must be an integer and score a number, "
-                f"got {ann['category_id']!r} and {ann.get('score')!r}"
+                f"{self.path}: annotation {ann.get('id')}: category_id must be an integer and score a number "
+                f"in [0, 1], got {cat!r} and {score!r}"
             )
 
     def example_names(self, k: int) -> list[str]:
@@ -264,12 +272,17 @@ class CocoJsonSegmenter:
             if int(a["category_id"]) in self.classes and float(a.get("score", 1.0)) >= self.min_score
         ]
         anns = [a for a in anns if not self._no_polygon(a, file_name)]
-        if not anns:
+        decoded = [(a, self._decode(a, file_name, height, width)) for a in anns]
+        kept = [(a, m) for a, m in decoded if m.any()]
+        if len(kept) < len(decoded):
+            empty = [a.get("id") for a, m in decoded if not m.any()]
+            log.warning("%s: annotation(s) %s of %s skipped: their masks cover no pixel", self.path, empty, file_name)
+        if not kept:
             return Detections.empty(height, width)
         return Detections(
-            masks=np.stack([self._decode(a, file_name, height, width) for a in anns]),
-            category_ids=np.array([int(a["category_id"]) for a in anns], dtype=np.int64),
-            scores=np.array([float(a.get("score", 1.0)) for a in anns], dtype=np.float32),
+            masks=np.stack([m for _, m in kept]),
+            category_ids=np.array([int(a["category_id"]) for a, _ in kept], dtype=np.int64),
+            scores=np.array([float(a.get("score", 1.0)) for a, _ in kept], dtype=np.float32),
         )
 
     def _no_polygon(self, ann: dict, file_name: str) -> bool:
@@ -317,6 +330,11 @@ class CocoJsonSegmenter:
                 "(masks are in the pixels of the frame files, or of the frames written to image/)"
             )
         return mask.astype(bool)
+
+
+def _is_number(value: object) -> bool:
+    """Whether ``value`` is a finite JSON number (not a string, a bool or null)."""
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _polygons(seg: list) -> tuple[list[list[float]], int]:
