@@ -87,7 +87,9 @@ class SequenceFiles:
         folder = root / "image" / name
         if not folder.is_dir():
             raise FileNotFoundError(f"{folder}: no such sequence in the dataset")
-        stems = sorted(p.stem for p in folder.glob("*.jpg"))
+        # Ordered by file name, as the run and the official loader order them ("a 2" < "a-1" < "a" by
+        # name, while sorting the stems puts "a" first).
+        stems = [p.stem for p in sorted(folder.glob("*.jpg"), key=lambda p: p.name)]
         if not stems:
             raise ValueError(f"{folder}: no .jpg frame")
         return cls(root, name, stems)

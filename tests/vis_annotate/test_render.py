@@ -149,6 +149,20 @@ def test_draw_occlusion_tints_exactly_the_occluded_pixels():
     np.testing.assert_array_equal(out[0, -1], np.round(0.5 * grey + 0.5 * np.array(OCCLUDED_COLOR)))
 
 
+def test_the_dataset_orders_frames_as_the_run_did(tmp_path):
+    # Stems where one is a prefix of another and a character below "." follows it: sorted as stems,
+    # "a" comes first; the run (frame_files) and the official loader order by file name.
+    from vis_annotate.sources.sequence import frame_files
+
+    source, image = tmp_path / "frames", tmp_path / "out" / "image" / "s"
+    for folder, suffix in ((source, ".png"), (image, ".jpg")):
+        folder.mkdir(parents=True)
+        for stem in ("a", "a-1", "a 2", "b"):
+            (folder / f"{stem}{suffix}").touch()
+    assert SequenceFiles.open(tmp_path / "out", "s").stems == [p.stem for p in frame_files(source)]
+    assert SequenceFiles.open(tmp_path / "out", "s").stems == ["a 2", "a-1", "a", "b"]
+
+
 def test_jpeg_frames_stack_the_panels(tmp_path):
     root = write_tiny_dataset(tmp_path)
     folder = render_sequence(root, "seqA", flow=True, occlusion=True)
