@@ -199,6 +199,31 @@ def _check_ranges(cfg: RunConfig) -> None:
         raise ValueError(f"--ytvis-classes must be one of {SCHEMES}, got {cfg.ytvis_classes!r}")
     if not 0 <= cfg.jpeg_quality <= 100:
         raise ValueError(f"jpeg_quality must be in 0..100, got {cfg.jpeg_quality}")
+    _check_class_map(cfg.class_map)
+
+
+#: The largest class id whose object ids (``class_id * 1000 + track_id``) fit the uint16 id maps.
+MAX_CLASS_ID = 64
+
+
+def _check_class_map(class_map: dict[int, int]) -> None:
+    """A preset's ``[classes]`` (COCO category id -> class id), refused before any work: a COCO id
+    the writers do not know fails the merge after every sequence, class 0 is the id maps'
+    background and 10 KITTI-MOTS's ignore region."""
+    from vis_annotate.classes import COCO_NAMES
+
+    unknown = sorted(set(class_map) - set(COCO_NAMES))
+    if unknown:
+        raise ValueError(
+            f"[classes] maps COCO categories {unknown}, which are not among the moving classes kept "
+            f"({', '.join(f'{k} {v}' for k, v in COCO_NAMES.items())})"
+        )
+    bad = {k: v for k, v in class_map.items() if not 1 <= v <= MAX_CLASS_ID or v == 10}
+    if bad:
+        raise ValueError(
+            f"[classes] gives class ids {bad}: a class id must be in 1..{MAX_CLASS_ID} and not 10 "
+            "(0 is the id maps' background, 10 KITTI-MOTS's ignore region, and larger ids overflow the uint16 id maps)"
+        )
 
 
 def code_versions() -> dict[str, int]:
