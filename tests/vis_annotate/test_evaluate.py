@@ -13,7 +13,7 @@ import pytest
 from vis_annotate.evaluate import evaluate_mots, evaluate_ytvis, format_scores
 from vis_annotate.instances import TrackedInstances
 from vis_annotate.writers.atomic import write_json
-from vis_annotate.writers.mots import write_mots
+from vis_annotate.writers.mots import mots_lines, write_mots
 from vis_annotate.writers.ytvis import merge_ytvis, ytvis_results, ytvis_sequence
 
 needs_trackeval = pytest.mark.skipif(
@@ -134,7 +134,10 @@ class TestEvaluateMots:
     def test_overlapping_masks_are_rejected(self, tmp_path):
         gt, results = tmp_path / "gt", tmp_path / "res"
         write_mots(gt / "s.txt", [frame((1, CAR, 5))])
-        write_mots(results / "s.txt", [frame((1, CAR, 5), (2, CAR, 8))])
+        # Another tool's results (write_mots itself refuses overlaps): two masks written apart, one frame.
+        lines = mots_lines(0, frame((1, CAR, 5))) + mots_lines(0, frame((2, CAR, 8)))
+        results.mkdir()
+        (results / "s.txt").write_text("".join(line + "\n" for line in lines))
         with pytest.raises(ValueError, match="overlapping"):
             evaluate_mots(gt, results)
 

@@ -227,6 +227,15 @@ def test_mots_txt_decodes_with_pycocotools(tmp_path):
         np.testing.assert_array_equal(mask.astype(bool), frames[t].masks[k])
 
 
+def test_mots_refuses_overlapping_masks_naming_file_and_frame(tmp_path):
+    # TrackEval rejects such a file ("Tracker has overlapping masks"); the writer says so first.
+    frames = [boxes((1, CAR, 0, 10, 0, 10)), boxes((1, CAR, 0, 10, 0, 10), (2, PERSON, 9, 20, 9, 20))]
+    path = tmp_path / "seq.txt"
+    with pytest.raises(ValueError, match=rf"^{path}: frame 1: instance masks overlap"):
+        write_mots(path, frames)
+    assert not path.exists() and no_temp_files(tmp_path)
+
+
 # --------------------------------------------------------------------------- YouTube-VIS
 
 

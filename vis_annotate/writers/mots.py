@@ -55,12 +55,22 @@ def split_object_id(ids: IdArray) -> tuple[IdArray, IdArray]:
 def mots_lines(
     frame_index: int, instances: TrackedInstances, class_map: Mapping[int, int] = DEFAULT_CLASS_MAP
 ) -> list[str]:
-    """The KITTI-MOTS lines of one frame (no trailing newlines)."""
+    """The KITTI-MOTS lines of one frame (no trailing newlines).
+
+    Raises:
+        ValueError: two masks overlap (KITTI-MOTS's masks are disjoint: TrackEval refuses the file),
+            or a track id the encoding cannot hold.
+    """
     _, h, w = instances.masks.shape
+    taken = np.zeros((h, w), bool)
     lines = []
     for mask, tid, cat in zip(instances.boxed(), instances.track_ids, instances.category_ids):
         if mask.box is None:
             continue
+        win = taken[mask.box[0] : mask.box[1], mask.box[2] : mask.box[3]]
+        if win[mask.crop].any():
+            raise ValueError(f"frame {frame_index}: instance masks overlap (KITTI-MOTS masks are disjoint)")
+        win |= mask.crop
         cls = mots_class_id(int(cat), class_map)
         # The compressed counts of the mask's runs (pycocotools' encoding, from the crop).
         counts = mask_utils.frPyObjects({"size": [h, w], "counts": mask.runs()}, h, w)["counts"].decode("ascii")
@@ -76,7 +86,8 @@ def write_mots(
     """Write one sequence's KITTI-MOTS txt (an empty file when there are no objects).
 
     Raises:
-        ValueError: a track id the encoding cannot hold (names the file).
+        ValueError: overlapping masks (names the file and the frame), or a track id the encoding
+            cannot hold (names the file).
     """
     with atomic_path(path) as tmp, open(tmp, "w") as f:
         for t, instances in enumerate(frames):
