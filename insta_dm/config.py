@@ -20,7 +20,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from insta_dm.settings import ARCHS, BALANCES, OBJECT_HEIGHTS, OBJECT_WARPS, LossWeights, ObjectiveConfig
+from insta_dm.settings import (
+    ARCHS,
+    BALANCES,
+    INSTANCE_REGIONS,
+    OBJECT_HEIGHTS,
+    OBJECT_WARPS,
+    LossWeights,
+    ObjectiveConfig,
+)
 from vis_annotate.errors import UserError
 
 if TYPE_CHECKING:
@@ -253,6 +261,8 @@ def _check(flag: str, value: Any, metadata: Mapping[str, Any]) -> None:
 OBJECTIVE_HELP = {
     "instances": "instance masks (--no-instances: the whole image as background, the ablation's baseline)",
     "object_warp": "how object regions are synthesised: the paper's forward projection, or inverse warping",
+    "instance_region": "where a forward-projected object reconstructs the view: where its warped mask lands "
+    "(the paper's letter), or there and on its own mask in the destination only (the authors' practice)",
     "upscale": "forward projection's depth upsampling",
     "balance": "how the terms are balanced: the paper's text (means, 1 - SSIM, squared smoothness) or the authors' "
     "code (sums of the four directions' means, (1 - SSIM)/2, L1 smoothness over three frames)",
@@ -279,7 +289,12 @@ WEIGHT_HELP = {
 }
 #: Fields of the objective the command line does not offer: their defaults hold.
 NOT_OFFERED = ("gamma", "height_prior")
-_CHOICES = {"object_warp": OBJECT_WARPS, "balance": BALANCES, "object_height": OBJECT_HEIGHTS}
+_CHOICES = {
+    "object_warp": OBJECT_WARPS,
+    "instance_region": INSTANCE_REGIONS,
+    "balance": BALANCES,
+    "object_height": OBJECT_HEIGHTS,
+}
 
 
 @dataclass(frozen=True)

@@ -104,7 +104,13 @@ def edge_aware_smoothness(depth: Tensor, image: Tensor, *, squared: bool = True,
 
 
 def photometric_error(
-    target: Tensor, synthesized: Tensor, *, gamma: float = 0.85, valid: Tensor | None = None, halve_ssim: bool = False
+    target: Tensor,
+    synthesized: Tensor,
+    *,
+    gamma: float = 0.85,
+    valid: Tensor | None = None,
+    halve_ssim: bool = False,
+    max_l1: float | None = None,
 ) -> Tensor:
     """Per-pixel photometric error ``(1 - gamma) |I - I_hat|_1 + gamma (1 - SSIM(I, I_hat))``.
 
@@ -122,6 +128,8 @@ def photometric_error(
         gamma: the SSIM share, 0.85 in the paper.
         valid: ``[B, 1, H, W]`` where ``synthesized`` holds a reconstruction (None: everywhere).
         halve_ssim: the authors' ``(1 - SSIM) / 2``.
+        max_l1: each channel's absolute difference clamped to this (the authors' 1, on images in
+            [-1, 1]); None: not clamped.
 
     Returns:
         ``[B, 1, H, W]`` error map.
@@ -131,7 +139,8 @@ def photometric_error(
     if valid is not None:
         check_shape(valid, "B 1 H W", "valid", dims)
         synthesized = torch.where(valid > 0, synthesized, target.detach())
-    l1 = (target - synthesized).abs().mean(1, keepdim=True)
+    l1 = (target - synthesized).abs()
+    l1 = (l1 if max_l1 is None else l1.clamp(max=max_l1)).mean(1, keepdim=True)
     dissimilarity = 1 - ssim(target, synthesized)
     if halve_ssim:
         dissimilarity = (dissimilarity / 2).clamp(0, 1)

@@ -241,12 +241,17 @@ class InstaDM(nn.Module):
         mask = self._loss_mask(view, v, fw)
 
         authors = cfg.balance == "authors"
-        error = photometric_error(v["dst"], view.image, gamma=cfg.gamma, valid=view.mask, halve_ssim=authors)
+        if authors:  # the released code scores images normalised to [-1, 1], its L1 clamped to 1
+            error = photometric_error(
+                2 * v["dst"] - 1, 2 * view.image - 1, gamma=cfg.gamma, valid=view.mask, halve_ssim=True, max_l1=1.0
+            )
+        else:
+            error = photometric_error(v["dst"], view.image, gamma=cfg.gamma, valid=view.mask)
         if cfg.min_reprojection:
             mask = better_source(error, mask)
         weight = (1 - view.inconsistency) * mask
         reduce = _sum_of_view_means if authors else masked_mean
-        smoothness = edge_aware_smoothness(depth, frames, squared=not authors)
+        smoothness = edge_aware_smoothness(depth, 2 * frames - 1 if authors else frames, squared=not authors)
         terms = {
             "photometric": reduce(error, weight, mask),
             "geometric": reduce(view.inconsistency, mask),
@@ -316,6 +321,7 @@ class InstaDM(nn.Module):
                 owner=owner,
                 T_motion=invert_pose(motions.T_d_fw),
                 source_masks=fw.masks[owner, slot, None],
+                dst_masks=v["dst_masks"][owner, slot, None] if cfg.instance_region == "destination" else None,
             )
         else:
             # The ablation's inverse warping: the object sampled from the source with both motions

@@ -9,13 +9,26 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["ARCHS", "BALANCES", "MAX_SCALES", "OBJECT_HEIGHTS", "OBJECT_WARPS", "TERMS", "LossWeights", "ObjectiveConfig"]
+__all__ = [
+    "ARCHS",
+    "BALANCES",
+    "INSTANCE_REGIONS",
+    "MAX_SCALES",
+    "OBJECT_HEIGHTS",
+    "OBJECT_WARPS",
+    "TERMS",
+    "LossWeights",
+    "ObjectiveConfig",
+]
 
 #: DepthNet architectures (:func:`insta_dm.models.build_depth_net`).
 ARCHS = ("resnet18", "dispresnet")
 
 #: How object regions are synthesised: the paper's forward projection, or inverse warping.
 OBJECT_WARPS = ("forward", "inverse")
+
+#: Where a forward-projected object reconstructs its destination view (:class:`ObjectiveConfig`).
+INSTANCE_REGIONS = ("destination", "warped")
 
 #: Where the height prior ``p_h`` of ``L_h`` comes from (:class:`ObjectiveConfig`).
 OBJECT_HEIGHTS = ("fitted", "learned")
@@ -63,6 +76,17 @@ class ObjectiveConfig:
         object_warp: ``"forward"`` (the paper: objects inverse-warped from the ego-motion
             forward-projected view) or ``"inverse"`` (objects inverse-warped from the source with ego
             and object motion chained: the ablation's "inverse" row).
+        instance_region: where an object forward-projected (``object_warp="forward"``)
+            reconstructs the destination: ``"warped"`` (default, the paper's letter), wherever its
+            mask in the intermediate view, warped by the destination depth and its motion, lands
+            (re-binarised); ``"destination"``, there and on its own mask in the destination only
+            (the authors' code applies an object's motion on its target mask alone). With
+            ``"warped"`` the background beside an object, moved by the object's motion, can land
+            on the object's intermediate view, and the object claims it: at the true depth and
+            motions of a rendered scene that was 44% of ``L_p``. Trained, ``"warped"`` was still
+            the better on every seed of the ablation (docs/BENCHMARKS.md): what an object claims
+            outside its mask is also what tells a wrong depth or motion of it from the right one.
+            Inverse-warped objects are always kept on their destination mask.
         upscale: forward projection's depth pre-upsampling factor alpha.
         gamma: SSIM share of the photometric error.
         height_prior: initial ``p_h`` in the network's depth unit (0.02, the official code's), for
@@ -79,8 +103,11 @@ class ObjectiveConfig:
             ``"paper"``: ``L_p`` and ``L_g`` the masked means over the four directed views,
             ``1 - SSIM``, squared smoothness (the paper's text); ``"authors"``: the released code's
             reduction, ``L_p`` and ``L_g`` the sums of the four directed views' means,
-            ``(1 - SSIM) / 2``, L1 smoothness summed over the three frames (``L_t``, ``L_h`` and
-            ``L_m`` are the same in both).
+            ``(1 - SSIM) / 2`` and the L1 clamped to 1, on images normalised to [-1, 1] as the
+            released code feeds them, and L1 smoothness (its edges from those images) summed over
+            the three frames (``L_t``, ``L_h`` and ``L_m`` are the same in both). Both smooth the
+            depth divided by its mean over the image (the authors' practice, not in the paper's
+            equation: without it, shrinking the depth alone lowers the term).
         auto_mask: the authors' auto-mask (their ``--with-auto-mask``): a pixel counts only where
             the synthesised view matches the target better (mean L1) than the unwarped source does,
             which drops what moves with the camera and textureless regions. Off by default: from
@@ -105,6 +132,7 @@ class ObjectiveConfig:
     weights: LossWeights = field(default_factory=LossWeights)
     instances: bool = True
     object_warp: str = "forward"
+    instance_region: str = "warped"
     upscale: int = 2
     gamma: float = 0.85
     height_prior: float = 0.02
@@ -118,6 +146,8 @@ class ObjectiveConfig:
     def __post_init__(self) -> None:
         if self.object_warp not in OBJECT_WARPS:
             raise ValueError(f"object_warp: expected one of {OBJECT_WARPS}, got {self.object_warp!r}")
+        if self.instance_region not in INSTANCE_REGIONS:
+            raise ValueError(f"instance_region: expected one of {INSTANCE_REGIONS}, got {self.instance_region!r}")
         if self.object_height not in OBJECT_HEIGHTS:
             raise ValueError(f"object_height: expected one of {OBJECT_HEIGHTS}, got {self.object_height!r}")
         if self.balance not in BALANCES:

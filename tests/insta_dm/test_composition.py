@@ -74,8 +74,9 @@ def _scene(name: str):
     return frame(0), frame(1), K, T_d_s, torch.stack(motions)
 
 
-def _photometric_loss(name: str, object_warp: str, summed: bool = False) -> float:
-    """``L_p`` at the true geometry, as the model reduces it (``summed``: as the old composition did)."""
+def _photometric_loss(name: str, object_warp: str, summed: bool = False, region: str = "warped") -> float:
+    """``L_p`` at the true geometry, as the model reduces it (``summed``: as the old composition did;
+    ``region``: where a forward-projected object reconstructs the view, ``ObjectiveConfig.instance_region``)."""
     (src, src_depth, src_masks), (dst, dst_depth, dst_masks), K, T_d_s, T_fw_d = _scene(name)
     T_s_d = invert_pose(T_d_s)
     background = synthesize_background(src, src_depth, dst_depth, T_s_d, K, background_mask(src_masks, dst_masks))
@@ -84,7 +85,7 @@ def _photometric_loss(name: str, object_warp: str, summed: bool = False) -> floa
         fw = forward_project(src, src_masks, src_depth, T_d_s, K, upscale=2)
         instances = synthesize_instances(
             source=fw.image, source_depth=fw.depth, dst_depth=dst_depth, K=K, owner=owner, T_motion=T_fw_d,
-            source_masks=fw.masks[0, :, None],
+            source_masks=fw.masks[0, :, None], dst_masks=dst_masks[0, :, None] if region == "destination" else None,
         )  # fmt: skip
     else:
         instances = synthesize_instances(
@@ -146,3 +147,24 @@ def test_ssim_reads_no_hole():
     unfilled = photometric_error(target, synthesized)
     ring = torch.nn.functional.max_pool2d(1 - valid, 3, 1, 1) * valid
     assert (unfilled * ring).max() > 0.05  # what the hole did to its valid neighbours before
+
+
+def test_a_forward_projected_object_claims_no_background_on_its_destination_mask():
+    """Card A (5 m, moving with the camera) on the 10 m wall: the wall beside A, moved by A's motion
+    (0.5 m: 2 px at 10 m, against 4 px at A's depth), lands on A in the intermediate view, so by the
+    paper's letter A claims two columns of wall and paints them with its own colours. Kept on its
+    destination mask it claims none. (Here the wall's own warp samples A there too, the wall having
+    been behind A in the source, so ``L_p`` is the same either way.)"""
+    (src, src_depth, src_masks), (dst, dst_depth, dst_masks), K, T_d_s, T_fw_d = _scene("apart")
+    fw = forward_project(src, src_masks, src_depth, T_d_s, K, upscale=2)
+    claimed = {}
+    for region, restrict in (("warped", None), ("destination", dst_masks[0, :, None])):
+        claimed[region] = synthesize_instances(
+            source=fw.image, source_depth=fw.depth, dst_depth=dst_depth, K=K, owner=torch.zeros(2, dtype=torch.long),
+            T_motion=T_fw_d, source_masks=fw.masks[0, :, None], dst_masks=restrict,
+        )  # fmt: skip
+    warped, kept = claimed["warped"], claimed["destination"]
+    background = dst_masks.amax(1).reshape(-1) == 0
+    outside = [int((background[px.pixel] & (px.mask > 0)).sum()) for px in (warped, kept)]
+    assert outside == [2 * (ROWS_A[1] - ROWS_A[0]), 0]  # two columns of wall claimed, then none
+    assert _photometric_loss("apart", "forward", region="destination") <= _photometric_loss("apart", "forward") + 1e-12

@@ -63,6 +63,25 @@ def test_masks_change_what_the_loss_counts_in_a_training_step():
     assert 0 < on < off
 
 
+def test_instance_region_keeps_forward_projected_objects_on_their_destination_masks(monkeypatch):
+    # The synthesis itself is tested on an analytic scene (tests/insta_dm/test_composition.py); here,
+    # that the setting reaches it in a training step, with the masks of each instance's own view.
+    import insta_dm.model as model_module
+
+    seen = []
+    real = model_module.synthesize_instances
+    monkeypatch.setattr(model_module, "synthesize_instances", lambda **kw: seen.append(kw) or real(**kw))
+    batch = snippet_batch(64, 96, [(20, 40, 10, 40)], seed=1)
+    for region in ("warped", "destination"):
+        seen.clear()
+        _model(instance_region=region)(batch)
+        assert seen and all((kw["dst_masks"] is None) == (region == "warped") for kw in seen)
+    for kw in seen:  # "destination": each instance's mask in its destination view
+        assert kw["dst_masks"].shape == kw["source_masks"].shape and kw["dst_masks"].sum() > 0
+    with pytest.raises(ValueError, match="instance_region"):
+        ObjectiveConfig(instance_region="both")
+
+
 # ---- item 3: two balances -------------------------------------------------------------------
 
 
@@ -83,6 +102,18 @@ def test_authors_photometric_error_halves_ssim():
     torch.testing.assert_close(photometric_error(a, b, halve_ssim=True), 0.15 * l1 + 0.85 * halved)
 
 
+def test_authors_photometric_error_is_the_released_codes_on_images_in_minus_one_to_one():
+    # SC-SfMLearner's / Insta-DM's compute_pairwise_loss, written out: images normalised to [-1, 1],
+    # |diff| clamped to [0, 1] per channel, SSIM with the same constants, 0.15 / 0.85, mean over channels.
+    g = torch.Generator().manual_seed(4)
+    a = torch.rand(1, 3, H, W, generator=g)
+    b = (a + 0.05 * torch.randn(1, 3, H, W, generator=g)).clamp(0, 1)  # a near reconstruction
+    x, y = 2 * a - 1, 2 * b - 1
+    released = (0.15 * (x - y).abs().clamp(0, 1) + 0.85 * ((1 - ssim(x, y)) / 2).clamp(0, 1)).mean(1, keepdim=True)
+    torch.testing.assert_close(photometric_error(x, y, halve_ssim=True, max_l1=1.0), released)
+    assert float(released.mean()) > 1.5 * float(photometric_error(a, b, halve_ssim=True).mean())  # the scale it had
+
+
 def test_authors_balance_in_a_step_uses_l1_smoothness_over_three_frames():
     g = torch.Generator().manual_seed(3)
     B, h, w = 1, 64, 96
@@ -96,7 +127,7 @@ def test_authors_balance_in_a_step_uses_l1_smoothness_over_three_frames():
     with torch.no_grad():
         depth = paper.depth_net.depth(frames)
     torch.testing.assert_close(paper(batch).terms["smoothness"], edge_aware_smoothness(depth, frames))
-    expected = 3 * edge_aware_smoothness(depth, frames, squared=False)
+    expected = 3 * edge_aware_smoothness(depth, 2 * frames - 1, squared=False)  # the released code's [-1, 1] images
     torch.testing.assert_close(authors(batch).terms["smoothness"], expected)
     with pytest.raises(ValueError, match="objective"):
         ObjectiveConfig(balance="monodepth2")
