@@ -180,6 +180,32 @@ def test_where_the_models_run_and_their_batch_do_not_change_what_a_run_makes(syn
     assert RunConfig.from_dict(fp16.to_dict()) == fp16
 
 
+def test_weights_rewritten_in_place_make_the_sequences_new_input(synth, tmp_path):
+    # Fine-tuned weights saved over the old file: the same options, other masks and flows. Planning
+    # builds no model, so any bytes stand in for the weights here.
+    from vis_annotate.run.plan import build_plan
+    from vis_annotate.run.weights import weights_hashes
+
+    maskrcnn, raft = tmp_path / "maskrcnn.pth", tmp_path / "raft.pth"
+    for path in (maskrcnn, raft):
+        path.write_bytes(b"first")
+    cfg = dataclasses.replace(
+        config(synth, tmp_path / "out"), segmenter="maskrcnn", detections=None, segmenter_weights=str(maskrcnn),
+        flow="raft", raft_weights=str(raft),
+    )  # fmt: skip
+    before = [p.inputs_digest for p in build_plan(cfg).sequences]
+    flows_before = weights_hashes(cfg, "flow")
+    raft.write_bytes(b"fine-tuned")
+    after = [p.inputs_digest for p in build_plan(cfg).sequences]
+    assert None not in before and all(a != b for a, b in zip(before, after))
+    assert weights_hashes(cfg, "flow") != flows_before  # and the cached flows are not reused (flow.json's key)
+    # By content, not by path or time: a copy elsewhere (another machine's cache) is the same input.
+    copy = tmp_path / "elsewhere.pth"
+    copy.write_bytes(maskrcnn.read_bytes())
+    moved = dataclasses.replace(cfg, segmenter_weights=str(copy))
+    assert weights_hashes(moved, "segment") == weights_hashes(cfg, "segment") == [hashlib.sha256(b"first").hexdigest()]
+
+
 @pytest.mark.parametrize(
     "options, message",
     [

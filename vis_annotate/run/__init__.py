@@ -3,7 +3,8 @@
 - :mod:`.plan`: the plan and the resume state (the sequences, their input digests, which are done,
   ``OUT/.state`` and ``run.json``).
 - :mod:`.stages`: the stage builders (the segmenter and the flow method a run's settings name, one
-  per process) and what produced each stage.
+  per process) and what produced each stage; :mod:`.weights`: the models' weights files, what is
+  missing and what each holds.
 - :mod:`.sequence`: one sequence's annotation, from its frames to its files and ``done.json``;
   :mod:`.threads`: its thread plumbing (the look-ahead, the background writer, the stage timer).
 - :mod:`.runner`: the run, with its shards and jobs.

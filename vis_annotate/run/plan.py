@@ -37,6 +37,7 @@ import numpy as np
 from vis_annotate import __version__
 from vis_annotate.config import RunConfig
 from vis_annotate.run.shards import assign, frame_weights
+from vis_annotate.run.weights import weights_hashes
 from vis_annotate.sources import Sequence, build_source
 from vis_annotate.writers.split import unfit_for_a_line
 
@@ -185,14 +186,16 @@ def _marker(path: Path) -> dict | None:
 
 
 def _extra_inputs(cfg: RunConfig) -> list:
-    """What every sequence's outputs are made from besides its frames: the detections file."""
+    """What every sequence's outputs are made from besides its frames: the detections file, and
+    the weights files of the models (a file rewritten in place, say by fine-tuning, is new input)."""
+    hashes = weights_hashes(cfg)
     if cfg.segmenter == "coco-json" and cfg.detections:
         path = Path(cfg.detections)
         if not path.is_file():
             raise FileNotFoundError(f"detections file {path} does not exist")
         st = path.stat()
-        return [st.st_size, st.st_mtime_ns]
-    return []
+        return [st.st_size, st.st_mtime_ns, *hashes]
+    return hashes
 
 
 def build_plan(cfg: RunConfig, shard: tuple[int, int] = (0, 1), *, force: bool = False) -> RunPlan:

@@ -35,6 +35,7 @@ from vis_annotate.instances import Detections, TrackedSequence
 from vis_annotate.progress import Progress
 from vis_annotate.run.plan import PlannedSequence, state_dir
 from vis_annotate.run.stages import describe, flow_method, segmenter
+from vis_annotate.run.weights import weights_hashes
 from vis_annotate.run.threads import BackgroundWriter, Lookahead, PairFlows, StageTimer
 from vis_annotate.track.tracker import MaskTracker
 from vis_annotate.writers.atomic import write_json
@@ -128,6 +129,8 @@ class _Annotation:
         self.seq = planned.get()
         self.stems = self.seq.stems
         flow_key = {"flow": cfg.flow_digest(), "frames": planned.frames_digest}
+        if weights := weights_hashes(cfg, "flow"):  # RAFT's file: rewritten in place, the flows are new
+            flow_key["weights"] = weights
         self.cache = _FlowCache(self.state / "flow.json", flow_key, force)
         self.tracker = MaskTracker(cfg.tracker, cfg.class_map)
         self.timed = StageTimer()

@@ -22,12 +22,20 @@ from vis_annotate.flow.config import flow_fields
 from vis_annotate.flow.methods import FlowMethod, build_flow
 from vis_annotate.models.config import segment_fields
 from vis_annotate.models.weights import file_record
+from vis_annotate.run.weights import missing_weights
 
 if TYPE_CHECKING:
     from vis_annotate.models.segment import Segmenter
     from vis_annotate.run.plan import PlannedSequence
 
-__all__ = ["segmenter", "flow_method", "describe", "check_setup", "missing_weights", "single_threaded", "opencv_single_threaded"]
+__all__ = [
+    "segmenter",
+    "flow_method",
+    "describe",
+    "check_setup",
+    "single_threaded",
+    "opencv_single_threaded",
+]
 
 log = logging.getLogger(__name__)
 
@@ -124,36 +132,6 @@ def describe(cfg: RunConfig) -> dict[str, dict]:
     else:
         flow = flow_method(cfg).describe() | batch
     return {"segment": segment, "flow": flow}
-
-
-def missing_weights(cfg: RunConfig) -> list[str]:
-    """What each model stage of ``cfg`` needs and does not find: one message per missing weights
-    file (where to put it, or the option that names one), without building any model."""
-    from vis_annotate.models.weights import weights_path
-
-    needed = []
-    if cfg.segmenter == "maskrcnn":
-        from torchvision.models import detection
-
-        entries = {
-            "v1": detection.MaskRCNN_ResNet50_FPN_Weights.COCO_V1,
-            "v2": detection.MaskRCNN_ResNet50_FPN_V2_Weights.COCO_V1,
-        }
-        if cfg.segmenter_model in entries:
-            needed.append((cfg.segmenter_weights, entries[cfg.segmenter_model], "Mask R-CNN", "--segmenter-weights"))
-    if cfg.flow == "raft":
-        from torchvision.models import optical_flow
-
-        enum = optical_flow.Raft_Large_Weights if cfg.raft_model == "raft_large" else optical_flow.Raft_Small_Weights
-        entry = enum.__members__.get(cfg.raft_weights_name or "DEFAULT", enum.DEFAULT)
-        needed.append((cfg.raft_weights, entry, "RAFT", "--raft-weights"))
-    missing = []
-    for weights, entry, what, option in needed:
-        try:
-            weights_path(weights, entry, what=what, option=option)
-        except FileNotFoundError as e:
-            missing.append(str(e).replace("; weights are never downloaded", ""))
-    return missing
 
 
 def check_setup(cfg: RunConfig, sequences: Sequence[PlannedSequence]) -> None:
