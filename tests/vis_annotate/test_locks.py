@@ -80,6 +80,32 @@ def test_a_lock_of_a_dead_process_on_this_host_is_taken_over(tmp_path, caplog):
     assert json.loads(path.read_text())["token"] == lock.holder.token
 
 
+def test_two_processes_taking_over_one_stale_lock_leave_one_holder(tmp_path, monkeypatch):
+    # B finds the stale lock and checks it twice (is its holder gone; is it still that lock while
+    # B removes it); between the two, A takes it over. B must not remove A's fresh lock and take it
+    # too (both would write the sequence).
+    import vis_annotate.run.lock as lock_module
+
+    path = tmp_path / "lock.json"
+    stale = replace(LockHolder.this_process(), pid=dead_pid(), started=None)
+    path.write_text(json.dumps(asdict(stale)))
+    real_read, held, seen = lock_module._read, {}, []
+
+    def read(p):
+        found = real_read(p)
+        seen.append(found)
+        if seen.count(stale) == 2:  # B's second look: A comes in now
+            monkeypatch.setattr(lock_module, "_read", real_read)
+            held["A"] = acquire(path)
+        return found
+
+    monkeypatch.setattr(lock_module, "_read", read)
+    with pytest.raises(LockedError, match="wait for it to finish"):
+        acquire(path)  # B
+    assert real_read(path) == held["A"].holder
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lock.json"]  # nothing left beside it
+
+
 def test_a_reused_pid_or_a_zombie_is_not_the_holder(tmp_path, sleeper):
     path = tmp_path / "lock.json"
     write_lock(path, replace(holder_of(sleeper.pid), started="1"))  # the pid, started at another time
@@ -102,6 +128,25 @@ def test_a_lock_of_another_host_is_named_not_taken(tmp_path):
     path.write_text("{garbled")
     with pytest.raises(LockedError, match=r"a lock file that names no holder \(delete it if no vis-annotate run"):
         acquire(path)
+
+
+def test_a_lock_of_another_pid_namespace_is_named_and_one_of_before_a_reboot_taken(tmp_path, sleeper):
+    from vis_annotate.run.lock import _boot_and_namespace
+
+    boot, namespace = _boot_and_namespace()
+    if boot is None or namespace is None:
+        pytest.skip("no boot id or pid namespace in /proc here")
+    path = tmp_path / "lock.json"
+    here = replace(holder_of(sleeper.pid), boot=boot, pid_namespace=namespace)
+    # A container sharing the host name has pids of its own: its holder's pid says nothing here.
+    write_lock(path, replace(here, pid_namespace=namespace + 1))
+    with pytest.raises(LockedError, match="delete the file if that run is gone"):
+        acquire(path)
+    write_lock(path, here)
+    with pytest.raises(LockedError, match="wait for it to finish"):
+        acquire(path)
+    write_lock(path, replace(here, boot="a boot of before"))  # a live pid now, not the holder's process
+    assert acquire(path).holder.boot == boot
 
 
 def test_releasing_never_removes_another_holders_lock(tmp_path, sleeper):

@@ -1,16 +1,18 @@
 """Lock files: one process at a time writes a sequence (or the dataset-wide files), wherever it runs.
 
 A lock is a small JSON file (``OUT/.state/<seq>/lock.json``, ``OUT/.state/merge-lock.json``) that
-names its holder: host, pid, the process's start time and when it took the lock. It is created
-atomically, as a hard link to a file already written (a complete file or none, on NFS too; where
-the file system has no hard links, with ``O_EXCL``), and removed by its holder.
+names its holder: host, pid, the process's start time, the host's boot id, the process's pid
+namespace and when it took the lock. It is created atomically, as a hard link to a file already
+written (a complete file or none, on NFS too; where the file system has no hard links, with
+``O_EXCL``), and removed by its holder.
 
 A process that finds a lock taken:
 
 - takes it over when the holder ran on this host and its process is gone (a run killed with
   SIGKILL, a crashed machine rebooted): :func:`acquire` logs it;
-- otherwise raises :class:`LockedError`, which names the holder. A holder on another host cannot
-  be checked from here: if that run is gone, deleting the file releases the lock.
+- otherwise raises :class:`LockedError`, which names the holder. A holder on another host, or in
+  another pid namespace of this one (a container that shares the host name), cannot be checked
+  from here: if that run is gone, deleting the file releases the lock.
 """
 
 from __future__ import annotations
@@ -47,6 +49,19 @@ def _process_start(pid: int) -> str | None:
     return None if fields[0] == "Z" else fields[19]  # a zombie has exited: no start to match
 
 
+def _boot_and_namespace() -> tuple[str | None, int | None]:
+    """This host's boot id and this process's pid namespace (``/proc``), None where unknown."""
+    try:
+        boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        boot = None
+    try:
+        namespace = os.stat("/proc/self/ns/pid").st_ino
+    except OSError:
+        namespace = None
+    return boot, namespace
+
+
 @dataclass(frozen=True)
 class LockHolder:
     """Who holds a lock.
@@ -57,6 +72,9 @@ class LockHolder:
         started: the process's start time (:func:`_process_start`), None where unknown.
         since: when it took the lock (local time, ISO 8601).
         token: random, tells two takings of one lock apart.
+        boot: the host's boot id, None where unknown (and in locks of older versions).
+        pid_namespace: the process's pid namespace (containers sharing a host name have their
+            own), None where unknown.
     """
 
     host: str
@@ -64,16 +82,25 @@ class LockHolder:
     started: str | None
     since: str
     token: str
+    boot: str | None = None
+    pid_namespace: int | None = None
 
     @classmethod
     def this_process(cls) -> LockHolder:
         pid = os.getpid()
-        return cls(platform.node(), pid, _process_start(pid), time.strftime("%Y-%m-%dT%H:%M:%S%z"), uuid.uuid4().hex)
+        since = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        return cls(platform.node(), pid, _process_start(pid), since, uuid.uuid4().hex, *_boot_and_namespace())
 
     def alive(self) -> bool | None:
-        """Whether the holder's process still runs; None when it ran on another host (cannot tell)."""
+        """Whether the holder's process still runs; None when that cannot be told from here (it ran
+        on another host, or in another pid namespace of this one: a container)."""
         if self.host != platform.node():
             return None
+        boot, namespace = _boot_and_namespace()
+        if None not in (self.boot, boot) and self.boot != boot:
+            return False  # the host was restarted since: no process of before runs
+        if None not in (self.pid_namespace, namespace) and self.pid_namespace != namespace:
+            return None  # its pid means another process here
         try:
             os.kill(self.pid, 0)
         except ProcessLookupError:
@@ -180,11 +207,30 @@ def acquire(path: str | Path) -> Lock:
 
 
 def _remove_stale(path: Path, holder: LockHolder) -> bool:
-    """Remove the lock of a holder that is gone, unless another process took it over meanwhile."""
-    if _read(path) != holder:
+    """Remove the lock of a holder that is gone, unless another process took it over meanwhile.
+
+    Two processes may find the same stale lock: a check and then an unlink would let the second
+    remove the lock the first had just taken. Only one process can move a file away, so the lock is
+    renamed to a name of this process's own first and checked there; a live lock moved by mistake
+    (taken over between the caller's check and the rename) is put back.
+    """
+    moved = path.with_name(f".{path.name}.{uuid.uuid4().hex}.stale")
+    try:
+        os.rename(path, moved)
+    except FileNotFoundError:
+        return False  # another process moved it first
+    try:
+        if _read(moved) == holder:
+            return True
+        try:
+            os.link(moved, path)
+        except FileExistsError:
+            pass  # a lock is there again: the moved one's holder has lost it, which cannot be undone
+        except OSError:  # no hard links on this file system: put it back by name
+            os.replace(moved, path)
         return False
-    path.unlink(missing_ok=True)
-    return True
+    finally:
+        moved.unlink(missing_ok=True)
 
 
 def clear_stale(path: str | Path) -> bool:
