@@ -106,6 +106,18 @@ def test_a_truncated_video_names_the_frame_where_it_breaks(tmp_path):
         _ = build_source("video", cut).sequence("cut").stems
 
 
+def test_a_sequence_whose_frames_were_read_goes_to_a_worker_process(clip, tmp_path):
+    # The static-frame selection decodes frames in the planning process, leaving a decoder open;
+    # --jobs sends the sequence to a worker by pickling it (that raised on the open cv2.VideoCapture).
+    import pickle
+
+    seq = build_source("video", clip, drop_static_frames=True, cache_dir=tmp_path / "state").sequence("clip")
+    assert seq.frame_names and seq.read(len(seq) - 1) is not None  # a decoder is open now
+    copy = pickle.loads(pickle.dumps(seq))
+    assert copy.stems == seq.stems
+    assert [index_of(copy.read(t)) for t in (2, 0)] == [index_of(seq.read(t)) for t in (2, 0)]
+
+
 def test_the_frame_list_is_cached_by_file_and_options(clip, tmp_path, monkeypatch):
     cache = tmp_path / "state"
     seq = build_source("video", clip, every=2, cache_dir=cache).sequence("clip")
@@ -125,6 +137,12 @@ def test_the_frame_list_is_cached_by_file_and_options(clip, tmp_path, monkeypatc
         with pytest.raises(AssertionError, match="decoded again"):
             _ = changed.sequence("clip").stems
     os.utime(clip, ns=(1, 1))  # the file changed
+    with pytest.raises(AssertionError, match="decoded again"):
+        _ = build_source("video", clip, every=2, cache_dir=cache).sequence("clip").stems
+    monkeypatch.undo()
+    _ = build_source("video", clip, every=2, cache_dir=cache).sequence("clip").stems  # cached again
+    monkeypatch.setattr(VideoSequence, "_count", no_decoding)
+    monkeypatch.setattr("vis_annotate.sources.sequence.CODE_VERSION", 1000)  # another rule of choosing frames
     with pytest.raises(AssertionError, match="decoded again"):
         _ = build_source("video", clip, every=2, cache_dir=cache).sequence("clip").stems
 

@@ -157,6 +157,11 @@ class VideoSequence(Sequence):
     def _inputs(self) -> list:
         return [file_stamp(self.path)]
 
+    def __getstate__(self) -> dict:
+        # Sent to a worker process (--jobs), the sequence opens its own decoder there: an open
+        # cv2.VideoCapture (left by the static-frame selection in this one) cannot be pickled.
+        return {**self.__dict__, "_capture": None, "_next": 0}
+
     def close(self) -> None:
         """Release the open decoder (it is reopened if frames are read again)."""
         if self._capture is not None:
