@@ -32,14 +32,23 @@ def write_pngs(d, frames):
 # -- folders ------------------------------------------------------------------------------------------
 
 
-def test_frames_sorted_by_plain_string_order_and_sequences_sorted(tmp_path):
-    write_frames(tmp_path / "b", ["10.png", "2.png", "1.png"])
+def test_frames_sorted_by_name_and_sequences_sorted(tmp_path):
+    write_frames(tmp_path / "b", ["10.png", "02.png", "01.png"])
     write_frames(tmp_path / "a", ["x.jpg", "y.jpg"])
     (tmp_path / "a" / "notes.txt").write_text("ignored")
     src = FolderSource(tmp_path)
     assert src.names() == ["a", "b"]
-    assert src.sequence("b").stems == ["1", "10", "2"]
-    assert src.sequence("b").frame_names == ["1.png", "10.png", "2.png"]
+    assert src.sequence("b").stems == ["01", "02", "10"]
+    assert src.sequence("b").frame_names == ["01.png", "02.png", "10.png"]
+
+
+def test_frame_numbers_without_zero_padding_are_refused(tmp_path):
+    # By name 10.png comes before 2.png: read in that order, the flows and tracks would jump. Every
+    # reader of the dataset (ours, the official loader) orders frames by name, so they are refused.
+    write_frames(tmp_path / "s", [f"{t}.png" for t in range(1, 13)])
+    message = r"s: the frame numbers are not zero-padded, so by name 10.png comes before 2.png"
+    with pytest.raises(ValueError, match=message):
+        FolderSource(tmp_path).sequence("s")
 
 
 def test_read_returns_rgb(tmp_path):
@@ -219,7 +228,9 @@ def test_static_frames_are_dropped_and_the_decision_cached(tmp_path, monkeypatch
     seq = build_source("folder", tmp_path / "in", drop_static_frames=True, cache_dir=cache).sequence("s")
     assert seq.stems == ["0000", "0001", "0002", "0006"]
     record = json.loads((cache / "s" / "source-frames.json").read_text())
-    assert record == {"fingerprint": seq.fingerprint(), "count": 7, "kept": [0, 1, 2, 6]}
+    from vis_annotate.sources.sequence import CODE_VERSION
+
+    assert record == {"fingerprint": seq.fingerprint(), "code": CODE_VERSION, "count": 7, "kept": [0, 1, 2, 6]}
 
     def no_flow(self, frames):
         raise AssertionError("the decision should come from the cache")

@@ -187,7 +187,10 @@ class _Annotation:
                 if t == 0:  # the intrinsics need the frames' size: known once the first is read, not decoded again
                     K, self.guessed = self.seq.intrinsics()
                     if self.guessed:
-                        log.warning("%s has no cam.txt: intrinsics guessed (focal length = image width)", self.name)
+                        log.warning(
+                            "%s: no intrinsics given (cam.txt, --fx or --fov): guessed, focal length = image width",
+                            self.name,
+                        )
                     writes.submit(write_cam, image_dir / "cam.txt", K)
                 writes.submit(write_image, image_dir / f"{stems[t]}.jpg", rgb, cfg.jpeg_quality)
                 self.detections.update(str(int(c)) for c in dets.category_ids)

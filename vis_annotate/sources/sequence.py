@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import re
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
@@ -273,7 +274,8 @@ class Sequence(ABC):
         if cache is not None and cache.is_file():
             try:
                 cached = json.loads(cache.read_text())
-                if cached.get("fingerprint") == fingerprint:
+                # The frames of an older rule (another CODE_VERSION) are worked out again.
+                if cached.get("fingerprint") == fingerprint and cached.get("code") == CODE_VERSION:
                     return int(cached["count"]), [int(i) for i in cached["kept"]]
             except (ValueError, KeyError, TypeError):
                 log.warning("%s: unreadable, working the frames out again", cache)
@@ -292,7 +294,7 @@ class Sequence(ABC):
                     "%s: the camera never moves; all %d frames kept (they teach depth nothing)", self.name, len(kept)
                 )
         if cache is not None:
-            record = {"fingerprint": fingerprint, "count": count, "kept": kept}
+            record = {"fingerprint": fingerprint, "code": CODE_VERSION, "count": count, "kept": kept}
             write_bytes(cache, json.dumps(record).encode())
         return count, kept
 
@@ -354,7 +356,9 @@ def frame_files(folder: Path) -> list[Path]:
     """The frame files of a folder (:func:`is_frame_file`), sorted by name.
 
     Raises:
-        ValueError: two files share a stem (every output file is named by the stem).
+        ValueError: two files share a stem (every output file is named by the stem), or the names
+            number the frames without zero padding, so that sorted by name they are out of order
+            (``ffmpeg -i v.mp4 %d.png`` writes 1.png ... 10.png: 10 sorts before 2).
     """
     files = sorted((p for p in folder.iterdir() if is_frame_file(p)), key=lambda p: p.name)
     stems = [p.stem for p in files]
@@ -363,4 +367,18 @@ def frame_files(folder: Path) -> list[Path]:
         raise ValueError(
             f"{folder}: frames {twice[:3]} exist with two extensions (every output file is named by the stem)"
         )
+    by_number = sorted(files, key=lambda p: _numbers_in_order(p.name))
+    if by_number != files:
+        first = next(i for i, (a, b) in enumerate(zip(files, by_number)) if a != b)
+        raise ValueError(
+            f"{folder}: the frame numbers are not zero-padded, so by name {files[first].name} comes before "
+            f"{by_number[first].name}; every reader of the dataset orders frames by name: rename them with "
+            "leading zeros (000001.png ...)"
+        )
     return files
+
+
+def _numbers_in_order(name: str) -> list:
+    """``name`` split into text and numbers (``"f10.png"`` -> ``["f", 10, ".png"]``): sorted by these,
+    numbers compare by value."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]
