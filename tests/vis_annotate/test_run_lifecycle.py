@@ -9,6 +9,7 @@ the next run finishes.
 from __future__ import annotations
 
 import functools
+import json
 import os
 import signal
 import subprocess
@@ -32,6 +33,19 @@ os.replace = _slow_replace
 """
 
 
+#: A worker that dies on one sequence, as one would in a decoder's segfault or at the OOM killer.
+CRASH_ON = """
+import os
+if os.environ.get("CRASH_ON"):
+    import vis_annotate.run.runner as runner
+    _annotate = runner.annotate_sequence
+    def _crash(cfg, planned, **kw):
+        if planned.name == os.environ["CRASH_ON"]:
+            os._exit(3)
+        return _annotate(cfg, planned, **kw)
+    runner.annotate_sequence = _crash
+"""
+
 SYNTH = dict(preset="clean", sequences=4, frames=8, height=48, width=128, seed=8)  # conftest.synth
 
 
@@ -40,11 +54,13 @@ def synth(synth: Path) -> Path:
     root = synth
     (root / "slow").mkdir()
     (root / "slow" / "sitecustomize.py").write_text(SLOW_WRITES)
+    (root / "crash").mkdir()
+    (root / "crash" / "sitecustomize.py").write_text(CRASH_ON)
     return root
 
 
-def start(synth: Path, out: Path, *options: str, sigint=signal.SIG_DFL) -> subprocess.Popen:
-    env = os.environ | {"PYTHONPATH": os.pathsep.join([str(synth / "slow"), *sys.path])}
+def start(synth: Path, out: Path, *options: str, sigint=signal.SIG_DFL, hook: str = "slow", **env) -> subprocess.Popen:
+    env = os.environ | env | {"PYTHONPATH": os.pathsep.join([str(synth / hook), *sys.path])}
     args = [sys.executable, "-m", "vis_annotate.cli", "run", "--input", str(synth / "input"), "--output", str(out)]
     args += ["--detections", str(synth / "detections.json"), *options]
     # SIGINT as at a terminal (SIG_DFL) even when the tests run in the background, which ignores
@@ -143,3 +159,23 @@ def test_a_terminated_or_interrupted_run_releases_its_locks(synth, tmp_path, sto
     wait_until(lambda: not children(process.pid), 20, "its workers to stop")
     assert_left_clean_and_resumable(synth, out)
     assert not (out / STATE / "seq0000" / "failed.json").exists()
+
+
+def test_a_worker_that_dies_is_named_and_recorded_in_its_sequences_failed_json(synth, tmp_path):
+    out = tmp_path / "out"
+    process = start(synth, out, "--jobs", "2", hook="crash", CRASH_ON="seq0001")
+    try:
+        output, _ = process.communicate(timeout=120)
+    finally:
+        process.kill()
+        process.wait()
+    assert process.returncode != 0
+    assert "a worker process ended abruptly" in output and "seq0001" in output, output
+    failed = json.loads((out / STATE / "seq0001" / "failed.json").read_text())
+    assert failed["error"].startswith("WorkerCrash: the worker process annotating it")
+    wait_until(lambda: not children(process.pid), 20, "its workers to stop")
+    assert not list(out.rglob("lock.json"))
+    cfg = resolve_config("folder", synth / "input", out, detections=str(synth / "detections.json"))
+    summary = run(cfg, progress=False)  # the next run, without the crash, retries it
+    assert summary.failed == [] and summary.merged and "seq0001" in summary.done
+    assert not (out / STATE / "seq0001" / "failed.json").exists()

@@ -315,13 +315,40 @@ def _annotate_in_workers(
             if busy is not None:
                 _busy(planned.name, busy)
             outcomes[outcome].append(planned.name)
-    except BaseException:
+    except BaseException as e:
         # joblib kills the workers of an aborted run outright: their locks go once they are gone.
-        locks = [state_dir(cfg.output, p.name) / SEQUENCE_LOCK for p in todo]
+        locks = {p.name: state_dir(cfg.output, p.name) / SEQUENCE_LOCK for p in todo}
+        locked = {name for name, path in locks.items() if path.is_file()}
         deadline = time.monotonic() + 1.0
-        while not all([clear_stale(path) for path in locks]) and time.monotonic() < deadline:
+        while not all([clear_stale(path) for path in locks.values()]) and time.monotonic() < deadline:
             time.sleep(0.05)
+        if _worker_died(e):
+            _record_crash(cfg, sorted(n for n in locked if not locks[n].is_file()), e)
         raise
+
+
+def _worker_died(error: BaseException) -> bool:
+    """Whether ``error`` is joblib's word that a worker process ended abruptly (a segfault, the
+    kernel's OOM killer, a SIGKILL)."""
+    from joblib.externals.loky.process_executor import TerminatedWorkerError
+
+    return isinstance(error, TerminatedWorkerError)
+
+
+def _record_crash(cfg: RunConfig, under_way: list[str], error: BaseException) -> None:
+    """Record in each of the sequences a dead worker may have been annotating (those whose locks it
+    left: joblib then stops the other workers too) that it failed, and say which: a crash that
+    repeats on one input otherwise stops every run without naming it."""
+    for name in under_way:
+        others = [n for n in under_way if n != name]
+        also = f" (or {', '.join(others)}, being annotated at the same time)" if others else ""
+        message = f"WorkerCrash: the worker process annotating it{also} ended abruptly: {error}"
+        write_json(state_dir(cfg.output, name) / "failed.json", {"sequence": name, "error": message, "traceback": ""})
+    log.error(
+        "a worker process ended abruptly (a crash, or killed: out of memory?) while annotating %s; "
+        "recorded in their failed.json, run again to retry them",
+        ", ".join(under_way) or "no sequence",
+    )
 
 
 def _in_worker(
