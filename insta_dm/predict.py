@@ -28,7 +28,7 @@ import torch
 
 from insta_dm.checkpoint import load_checkpoint, resolve_checkpoint
 from insta_dm.config import TrainConfig, build_model
-from insta_dm.data import matched_masks, read_track_map
+from insta_dm.data import SnippetTransform, matched_masks, read_track_map
 from insta_dm.geometry import pose_vec_to_mat, scale_intrinsics
 from insta_dm.model import InstaDM
 from insta_dm.odometry import write_poses
@@ -69,8 +69,9 @@ class Predictor:
         self.step = int(state.get("step", 0))
 
     def _tensor(self, rgb: np.ndarray) -> torch.Tensor:
-        """``[H, W, 3]`` uint8 -> ``[1, 3, h, w]`` in [0, 1] at the network's size."""
-        small = cv2.resize(rgb, (self.width, self.height), interpolation=cv2.INTER_AREA)
+        """``[H, W, 3]`` uint8 -> ``[1, 3, h, w]`` in [0, 1] at the network's size, resized as the
+        training loader resizes (area to shrink, linear to enlarge: area enlarges blockily)."""
+        small = SnippetTransform.resize(self.height, self.width).image(rgb)
         return torch.from_numpy(small).to(self.device).permute(2, 0, 1)[None].float().div_(255)
 
     def _masks(self, masks: np.ndarray) -> torch.Tensor:

@@ -23,6 +23,18 @@ def predictor(small_checkpoint) -> Predictor:
     return Predictor(small_checkpoint, device="cpu")
 
 
+@pytest.mark.parametrize("scale", [0.5, 2.0], ids=["enlarged", "shrunk"])
+def test_the_network_sees_frames_resized_as_in_training(predictor, scale):
+    # Frames smaller than the network were enlarged with area interpolation (blocky), where the
+    # training loader enlarges linearly: the network saw other images than it was trained on.
+    from insta_dm.data import SnippetTransform
+
+    h, w = round(predictor.height * scale), round(predictor.width * scale)
+    rgb = np.random.default_rng(0).integers(0, 256, (h, w, 3), dtype=np.uint8)
+    seen = predictor._tensor(rgb)[0].permute(1, 2, 0).mul(255).round().byte().cpu().numpy()
+    np.testing.assert_array_equal(seen, SnippetTransform.resize(predictor.height, predictor.width).image(rgb))
+
+
 def test_predict_on_an_annotated_dataset(small_checkpoint, small_vis_dataset, tmp_path):
     out = tmp_path / "pred"
     args = ["predict", "--checkpoint", str(small_checkpoint), "--input", str(small_vis_dataset), "--output", str(out)]
