@@ -342,8 +342,7 @@ def _record_crash(cfg: RunConfig, under_way: list[str], error: BaseException) ->
     for name in under_way:
         others = [n for n in under_way if n != name]
         also = f" (or {', '.join(others)}, being annotated at the same time)" if others else ""
-        message = f"WorkerCrash: the worker process annotating it{also} ended abruptly: {error}"
-        write_json(state_dir(cfg.output, name) / "failed.json", {"sequence": name, "error": message, "traceback": ""})
+        _write_failure(cfg, name, f"WorkerCrash: the worker process annotating it{also} ended abruptly: {error}")
     log.error(
         "a worker process ended abruptly (a crash, or killed: out of memory?) while annotating %s; "
         "recorded in their failed.json, run again to retry them",
@@ -393,6 +392,11 @@ def _guarded(
     return _record(cfg, planned, outcome, fail_fast)
 
 
+def _write_failure(cfg: RunConfig, name: str, error: str, trace: str = "") -> None:
+    """The sequence's ``failed.json``: its error (one line) and the traceback, for status and retries."""
+    write_json(state_dir(cfg.output, name) / "failed.json", {"sequence": name, "error": error, "traceback": trace})
+
+
 def _record(cfg: RunConfig, planned: PlannedSequence, outcome: dict | Exception, fail_fast: bool) -> bool:
     """Whether the sequence succeeded; a failure is recorded in ``failed.json`` (with the
     traceback) and logged, or raised with ``fail_fast``. An :class:`OutputError` is raised: every
@@ -404,8 +408,7 @@ def _record(cfg: RunConfig, planned: PlannedSequence, outcome: dict | Exception,
     if isinstance(outcome, OutputError):
         raise outcome
     error = f"{type(outcome).__name__}: {outcome}"
-    trace = "".join(traceback.format_exception(outcome))
-    write_json(state / "failed.json", {"sequence": planned.name, "error": error, "traceback": trace})
+    _write_failure(cfg, planned.name, error, "".join(traceback.format_exception(outcome)))
     log.error("sequence %s failed: %s", planned.name, error)
     if fail_fast:
         raise outcome
