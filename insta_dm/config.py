@@ -95,6 +95,8 @@ class TrainConfig:
         val_batches: validation batches (val.txt, no augmentation) at the end of each epoch (0: none).
         val_depth: ground-truth depth of the val frames (``<seq>/<stem>.npy``, metres); None: the
             synth scenes' ``gt/depth`` when the dataset was annotated from a ``vis-annotate synth`` folder.
+        val_crop: the crop of those metrics: ``"garg"`` (Garg et al.'s, as the Eigen split is scored),
+            ``"none"``, or ``"auto"``: Garg's when the dataset's manifest names the KITTI raw reader.
         best_metric: the validation metric that picks ``RUN/checkpoints/best.pt`` (``loss``, or a
             depth metric when there is ground truth; ``a1``..``a3`` higher is better).
         arch: DepthNet architecture (``"resnet18"`` or ``"dispresnet"``).
@@ -139,6 +141,12 @@ class TrainConfig:
         "ground-truth depth <seq>/<stem>.npy (metres) of val.txt's frames: validation adds depth metrics "
         "[default: the synth scenes' gt/depth when the dataset was annotated from `vis-annotate synth`]",
         folder=True,
+    )
+    val_crop: str = _setting(
+        "auto",
+        "crop of the validation depth metrics: garg, none, or auto (garg on a dataset annotated from KITTI raw, "
+        "as `insta-dm evaluate depth --kitti-raw` crops)",
+        choices=("auto", "garg", "none"),
     )
     best_metric: str = _setting(
         "loss",

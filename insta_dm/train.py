@@ -54,6 +54,7 @@ from insta_dm.checkpoint import (
 from insta_dm.config import TrainConfig, build_model, resolve_init
 from insta_dm.distributed import World, deterministic_kernels, distribute, gather, setup_world
 from insta_dm.epochs import EpochDraws, epoch_samples, make_loader
+from insta_dm.metrics import Crop
 from insta_dm.model import TERMS, InstaDM
 from insta_dm.run_log import RunLog
 from insta_dm.stop import StopSignals, TrainingInterrupted
@@ -186,7 +187,7 @@ def _record(cfg: TrainConfig, world: World, amp: bool, init: str) -> dict[str, A
 #: others come from ``RUN/config.json`` and must not be given with other values.
 RESUMABLE = (
     "data", "epochs", "workers", "device", "amp", "log_every", "image_every", "checkpoint_every",
-    "keep_checkpoints", "val_batches", "val_depth", "best_metric", "resume",
+    "keep_checkpoints", "val_batches", "val_depth", "val_crop", "best_metric", "resume",
 )  # fmt: skip
 
 
@@ -361,6 +362,7 @@ def _train(
             (run / "config.json").write_text(json.dumps(_record(cfg, world, amp, init), indent=2) + "\n")
     val = _val_dataset(cfg, say)
     val_depth = _val_ground_truth(cfg, val, say)
+    val_crop = _val_crop(cfg)
     total = cfg.epochs * cfg.epoch_size
     say(_start_report(cfg, world, amp, dataset, val, val_depth, step, last))
     _warn_about_data(cfg, dataset, val, say)
@@ -436,7 +438,7 @@ def _train(
                     logger.images(step, batch, out.visuals)
                 scores = None
                 if val and cfg.val_batches:
-                    scores = _validate(model, val, cfg, world, step, epoch, val_depth, progress)
+                    scores = _validate(model, val, cfg, world, step, epoch, val_depth, val_crop, progress)
                     logger.scalars(scores)
                     if last is not None and step % cfg.epoch_size == 0:
                         best.consider(scores, last, step)
@@ -475,7 +477,7 @@ def _start_report(
     snippets = f"{len(dataset)} train snippets ({len(dataset.sequences)} sequences)"
     snippets += f", {len(val) if val else 0} val snippets"
     if val_depth is not None:
-        snippets += f" with depth ground truth ({val_depth})"
+        snippets += f" with depth ground truth ({val_depth}; {_val_crop(cfg)} crop)"
     plan = (
         f"{cfg.epochs} epochs x {cfg.epoch_size} steps = {total} steps of {cfg.batch_size} snippets "
         f"at {cfg.height}x{cfg.width}"
@@ -633,9 +635,8 @@ def _val_ground_truth(cfg: TrainConfig, val, say: Callable[[str], None]) -> Path
         if not folder.is_dir():
             raise FileNotFoundError(f"--val-depth {folder}: no such folder")
     else:
-        try:
-            source = json.loads((Path(cfg.data) / "manifest.json").read_text())["config"]["input"]
-        except (OSError, ValueError, KeyError, TypeError):
+        source = _annotation_config(cfg).get("input")
+        if not isinstance(source, str):
             return None
         folder = Path(source).parent / "gt" / "depth"
         if not (folder.is_dir() and (Path(source).parent / "synth.json").is_file()):
@@ -648,6 +649,23 @@ def _val_ground_truth(cfg: TrainConfig, val, say: Callable[[str], None]) -> Path
     return folder
 
 
+def _annotation_config(cfg: TrainConfig) -> dict[str, Any]:
+    """The ``vis-annotate run`` configuration the dataset's manifest.json records ({} without one)."""
+    try:
+        config = json.loads((Path(cfg.data) / "manifest.json").read_text())["config"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+    return config if isinstance(config, dict) else {}
+
+
+def _val_crop(cfg: TrainConfig) -> Crop:
+    """``--val-crop``; ``auto`` is Garg's crop on frames vis-annotate read from KITTI raw (the
+    Eigen protocol, which ``insta-dm evaluate depth --kitti-raw`` applies too), none elsewhere."""
+    if cfg.val_crop != "auto":
+        return cfg.val_crop
+    return "garg" if _annotation_config(cfg).get("reader") == "kitti" else "none"
+
+
 @torch.no_grad()
 def _validate(
     model: InstaDM,
@@ -657,11 +675,13 @@ def _validate(
     step: int,
     epoch: int,
     depth_dir: Path | None = None,
+    crop: Crop = "none",
     progress: bool = False,
 ) -> dict[str, Any]:
     """Mean loss and terms over the first ``val_batches`` batches of val.txt's snippets (evenly
     spread); with ``depth_dir``, the seven depth metrics of the targets' depth against it
-    (median-scaled, :func:`insta_dm.metrics.evaluate_depth`: the protocol of ``insta-dm evaluate``)."""
+    (median-scaled within ``crop``, :func:`insta_dm.metrics.evaluate_depth`: the protocol of
+    ``insta-dm evaluate``)."""
     from insta_dm.evaluate import load_depth_map
     from insta_dm.metrics import DepthSample, evaluate_depth, resize_to
 
@@ -689,7 +709,7 @@ def _validate(
     row = {"step": step, "epoch": epoch + 1, "split": "val", "snippets": n, **{k: v / n for k, v in totals.items()}}
     if samples:
         try:
-            row |= evaluate_depth(samples).metrics
+            row |= evaluate_depth(samples, crop=crop).metrics
         except ValueError as e:  # e.g. a val frame whose ground truth has no valid pixel
             log.warning("validation depth metrics skipped: %s", e)
     return row

@@ -74,9 +74,23 @@ def test_metrics_rows_count_epochs_as_the_bar(driving_run):
 
 def test_validation_scores_depth_against_the_synth_truth(driving_run):
     run, first, _ = driving_run
-    assert "with depth ground truth" in first.stderr
+    assert "with depth ground truth" in first.stderr and "; none crop)" in first.stderr
     for row in _rows(run, "val"):
         assert 0 < row["abs_rel"] < 10 and 0 <= row["a1"] <= 1 and row["snippets"] == 1
+
+
+@pytest.mark.parametrize(
+    ("reader", "option", "crop"),
+    [("kitti", "auto", "garg"), ("folder", "auto", "none"), (None, "auto", "none"), ("kitti", "none", "none"),
+     ("folder", "garg", "garg")],
+)  # fmt: skip
+def test_validation_crops_kitti_frames_as_the_eigen_split_is_scored(tmp_path, reader, option, crop):
+    from insta_dm.train import _val_crop
+
+    if reader is not None:
+        (tmp_path / "manifest.json").write_text(json.dumps({"config": {"reader": reader, "input": "raw"}}))
+    cfg = TrainConfig(data=str(tmp_path), output=str(tmp_path / "run"), val_crop=option)
+    assert _val_crop(cfg) == crop
 
 
 def test_best_checkpoint_beside_the_kept_ones(driving_run):
