@@ -14,7 +14,6 @@ from __future__ import annotations
 import os
 import random
 import re
-import uuid
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +21,7 @@ import numpy as np
 import torch
 
 from vis_annotate.errors import UserError
-from vis_annotate.writers.atomic import output_errors
+from vis_annotate.writers.atomic import atomic_path
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -107,14 +106,10 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
             line naming it; the previous checkpoint is intact.
     """
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        with output_errors(path.parent):
-            path.parent.mkdir(parents=True, exist_ok=True)
-            torch.save({"format": CHECKPOINT_FORMAT, **payload}, tmp)
-            os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        torch.save({"format": CHECKPOINT_FORMAT, **payload}, f)
+        f.flush()
+        os.fsync(f.fileno())  # on the disk before its name: resume loads the newest by name
     return path
 
 

@@ -256,7 +256,7 @@ def test_a_full_disk_during_a_checkpoint_save_is_one_line_and_keeps_the_previous
     save = torch.save
 
     def full_disk(obj, f, *a, **kw):
-        Path(f).write_bytes(b"\0" * 1000)  # part of it written, then the disk is full
+        f.write(b"\0" * 1000)  # part of it written, then the disk is full
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(torch, "save", full_disk)

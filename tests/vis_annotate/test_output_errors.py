@@ -4,6 +4,7 @@ after the cause is fixed finishes with the files a fresh run writes."""
 
 from __future__ import annotations
 
+import ctypes
 import errno
 import os
 import shutil
@@ -89,6 +90,44 @@ def test_a_disk_that_fills_mid_sequence_stops_the_run_and_the_next_run_finishes(
     monkeypatch.undo()
     assert_nothing_claimed(out)
     assert build_plan(config(synth, out)).states()["pending"] == ["seq0000", "seq0001"]
+    assert cli_run(synth, out).exit_code == 0
+    assert dataset_files(out) == dataset_files(fresh)
+
+
+def test_every_marker_waits_for_its_files_on_the_disk(synth, tmp_path, monkeypatch):
+    out, synced = tmp_path / "out", []
+    real = atomic._syncfs()
+
+    def syncfs(fd: int) -> int:
+        folder = Path(os.readlink(f"/proc/self/fd/{fd}"))
+        synced.append((folder.name, sorted(p.name for p in folder.iterdir() if p.suffix == ".json")))
+        return real(fd)
+
+    if real is None:
+        pytest.skip("no syncfs(2) here (os.sync is used)")
+    monkeypatch.setattr(atomic, "_syncfs", lambda: syncfs)
+    assert run(config(synth, out), progress=False).merged
+    # each sequence's files synced before its done.json, the dataset's before its manifest.json
+    assert [folder for folder, _ in synced] == ["seq0000", "seq0001", "out"]
+    assert all("ytvis.json" in names and "done.json" not in names for _, names in synced[:2])
+    assert "youtube_vis.json" in synced[2][1] and "manifest.json" not in synced[2][1]
+    assert (out / STATE / "seq0001" / "done.json").is_file() and (out / "manifest.json").is_file()
+
+
+def test_a_write_the_disk_fails_late_is_caught_before_the_sequence_is_marked_done(synth, fresh, tmp_path, monkeypatch):
+    """A network file system or a quota can accept a write and fail it at writeback: syncfs says so."""
+
+    def fails(fd: int) -> int:
+        ctypes.set_errno(errno.EDQUOT)
+        return -1
+
+    out = tmp_path / "out"
+    monkeypatch.setattr(atomic, "_syncfs", lambda: fails)
+    result = cli_run(synth, out)
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert result.output.strip().endswith("disk quota exceeded (free some space and run again: what is done is kept)")
+    assert not list(out.rglob("done.json")) and not (out / "manifest.json").exists()
+    monkeypatch.undo()
     assert cli_run(synth, out).exit_code == 0
     assert dataset_files(out) == dataset_files(fresh)
 

@@ -25,7 +25,7 @@ from vis_annotate.fix.record import edits_log
 from vis_annotate.run.lock import wait_for
 from vis_annotate.run.plan import STATE, RunPlan, run_record, sequence_folders, state_dir
 from vis_annotate.sources import eigen_test_sequences
-from vis_annotate.writers.atomic import write_json
+from vis_annotate.writers.atomic import sync_to_disk, write_json
 from vis_annotate.writers.coco_instances import coco_instances
 from vis_annotate.writers.split import split_sequences, write_split
 from vis_annotate.writers.ytvis import merge_ytvis
@@ -185,6 +185,7 @@ def _write(plan: RunPlan, out: Path, parts: dict[str, dict], failed_names: list[
         "edits": edits_log(out),  # what `vis-annotate fix` applied (each sequence's own in its entry)
     }
     manifest["warnings"] = dataset_warnings(sequences, val)
+    sync_to_disk(out)
     write_json(out / "manifest.json", manifest)
 
 

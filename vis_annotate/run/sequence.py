@@ -38,7 +38,7 @@ from vis_annotate.run.stages import describe, flow_method, segmenter
 from vis_annotate.run.weights import weights_hashes
 from vis_annotate.run.threads import BackgroundWriter, Lookahead, PairFlows, StageTimer
 from vis_annotate.track.tracker import MaskTracker
-from vis_annotate.writers.atomic import write_json
+from vis_annotate.writers.atomic import sync_to_disk, write_json
 from vis_annotate.writers.instadm import read_flow, write_cam, write_flow, write_image, write_segmentation
 from vis_annotate.writers.instance_map import write_instance_map
 from vis_annotate.writers.mots import write_mots
@@ -259,6 +259,7 @@ class _Annotation:
             "seconds": {k: round(v, 3) for k, v in sorted(timed.seconds.items())},
             "review": self.tracker.review(),
         }
+        sync_to_disk(self.state)  # the files on the disk before the marker that vouches for them
         write_json(self.state / "done.json", stats)  # last: marks the sequence complete
         return stats
 

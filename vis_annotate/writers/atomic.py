@@ -1,4 +1,6 @@
-"""Atomic file writes: a temporary file in the same folder, then ``os.replace``.
+"""Atomic file writes: a temporary file in the same folder, then ``os.replace``; and
+:func:`sync_to_disk`, which a marker that vouches for files (``done.json``, ``manifest.json``)
+waits on.
 
 A write that fails because of the output folder itself (no space left, a read-only file system,
 no permission) raises :class:`OutputError`, one line that names the folder and the cause: the run
@@ -8,18 +10,20 @@ stops there, since every later write would fail the same way.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import errno
+import functools
 import json
 import os
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     import numpy as np
 
-__all__ = ["OutputError", "atomic_path", "output_errors", "write_bytes", "write_json"]
+__all__ = ["OutputError", "atomic_path", "output_errors", "sync_to_disk", "write_bytes", "write_json"]
 
 # errno -> (what is wrong, what to do)
 _CAUSES = {
@@ -102,3 +106,38 @@ def write_json(path: str | Path, obj: Any, *, indent: int | None = None) -> None
     """
     separators = (",", ":") if indent is None else None
     write_bytes(path, (json.dumps(obj, indent=indent, separators=separators) + "\n").encode("utf-8"))
+
+
+@functools.cache
+def _syncfs() -> Callable[[int], int] | None:
+    """libc's ``syncfs(2)`` (Linux), None where there is none."""
+    try:
+        return ctypes.CDLL(None, use_errno=True).syncfs
+    except (OSError, AttributeError):
+        return None
+
+
+def sync_to_disk(folder: str | Path) -> None:
+    """Wait until what has been written to ``folder``'s file system is on its disk.
+
+    A rename is atomic against a crash of the process, not against a power cut: the kernel may
+    write the renamed name before the data, and a marker written after the files it vouches for
+    could then survive them, empty. Writes that fail late (a full disk or quota on a network file
+    system) fail here too, instead of nowhere. ``syncfs(2)`` flushes that file system only;
+    ``sync(2)``, everything, where there is no ``syncfs``.
+
+    Raises:
+        OutputError: the file system reports that a write failed (no space left, quota...).
+    """
+    syncfs = _syncfs()
+    with output_errors(folder):
+        if syncfs is None:
+            os.sync()
+            return
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            if syncfs(fd) != 0:
+                code = ctypes.get_errno()
+                raise OSError(code, os.strerror(code), str(folder))
+        finally:
+            os.close(fd)
