@@ -106,6 +106,70 @@ def test_a_truncated_video_names_the_frame_where_it_breaks(tmp_path):
         _ = build_source("video", cut).sequence("cut").stems
 
 
+@pytest.mark.parametrize("repeats", [[7], list(range(24, 96, 25))])  # one repeat; a 24 -> 25 fps conversion
+def test_frames_repeated_whole_are_kept_and_counted(tmp_path, caplog, repeats):
+    shown = frames(96)
+    for t in reversed(repeats):
+        shown.insert(t + 1, shown[t])
+    path = tmp_path / "repeats.avi"
+    write_video(path, shown)
+    seq = build_source("video", path).sequence("repeats")
+    assert len(seq) == len(shown)
+    at = [t + 1 + k for k, t in enumerate(repeats)]  # where each repeat is in the video
+    assert all(np.array_equal(seq.read(t), seq.read(t - 1)) for t in at)
+    assert f"{path}: {len(repeats)} frame(s) repeat their predecessor whole" in caplog.text
+
+
+class _VariableRateCapture:
+    """A decoder of ``n`` frames at the given times (ms) whose container announces ``announced``
+    frames at ``fps``: OpenCV's estimate for an MKV / WebM without a stored count."""
+
+    def __init__(self, times: list[float], announced: int, fps: float) -> None:
+        self.times, self.announced, self.fps, self.read_so_far = times, announced, fps, 0
+
+    def isOpened(self) -> bool:
+        return True
+
+    def get(self, prop: int) -> float:
+        import cv2
+
+        if prop == cv2.CAP_PROP_POS_MSEC:
+            return self.times[self.read_so_far - 1] if self.read_so_far else 0.0
+        return {cv2.CAP_PROP_FRAME_COUNT: self.announced, cv2.CAP_PROP_FPS: self.fps}.get(prop, 0.0)
+
+    def read(self):
+        if self.read_so_far == len(self.times):
+            return False, None
+        self.read_so_far += 1
+        return True, frames(len(self.times))[self.read_so_far - 1][..., ::-1].copy()
+
+    def release(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize(
+    ("times", "complete"),
+    [
+        ([1000 * t / 30 for t in range(10)] + [1000 + 1000 * t / 30 for t in range(10, 20)], True),  # a 1 s pause
+        ([1000 * t / 30 for t in range(20)], False),  # ends 29 frames before the announced end: cut short
+    ],
+)
+def test_a_count_estimated_from_the_duration_is_checked_against_the_last_frames_time(
+    tmp_path, monkeypatch, times, complete
+):
+    import vis_annotate.sources.video as video
+
+    path = tmp_path / "vfr.mkv"
+    path.write_bytes(b"")
+    monkeypatch.setattr(video.VideoSequence, "_open", lambda self: _VariableRateCapture(times, 49, 30.0))
+    seq = build_source("video", path).sequence("vfr")
+    if complete:
+        assert len(seq) == 20
+    else:
+        with pytest.raises(ValueError, match="frame 20 cannot be decoded, though the file announces 49 frames"):
+            len(seq)
+
+
 def test_a_sequence_whose_frames_were_read_goes_to_a_worker_process(clip, tmp_path):
     # The static-frame selection decodes frames in the planning process, leaving a decoder open;
     # --jobs sends the sequence to a worker by pickling it (that raised on the open cv2.VideoCapture).

@@ -12,12 +12,20 @@ overwritten, a few kB of an MP4 lost) by copying its predecessor into what it co
 and OpenCV returns the result as a good frame. In a video whose frames all change (the camera
 moves), a frame that is in large part, or wholly, a copy of its predecessor while both its
 neighbours change is such a frame (:func:`frozen_frames`): the sequence fails, naming the file
-and the frame, rather than being annotated with a frame that is not the video's. (A video with
-duplicated frames at a regular rate, a frame-rate conversion, has many: those are left alone.)
+and the frame, rather than being annotated with a frame that is not the video's. A frame that is
+a copy of its predecessor *as a whole* is the same instant shown twice (a frame-rate conversion, a
+recorder that repeated a frame; or a frame lost whole), which annotates as well as any: those are
+kept, and counted in one warning. So are partial copies at a regular rate (three or more, more
+often than once in 20 frames), which a conversion that blends frames makes.
+
+A file that decodes to fewer frames than it announces is truncated, unless its last frame's time
+reaches the announced end: containers that store no frame count (MKV, WebM) announce one
+estimated from the duration and the nominal rate, too high for a variable frame rate.
 """
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import cv2
@@ -28,10 +36,13 @@ from vis_annotate.sources.sequence import FrameOptions, Sequence, file_stamp
 
 __all__ = ["VIDEO_SUFFIXES", "VideoSequence", "VideoSource", "frozen_frames", "unchanged_share"]
 
+log = logging.getLogger(__name__)
+
 VIDEO_SUFFIXES = (".mp4", ".m4v", ".mov", ".avi", ".mkv", ".webm", ".mpg", ".mpeg", ".ts", ".wmv", ".flv")
 
 #: Containers that store no frame count (MKV, WebM) give one estimated from the duration, which can
-#: be a frame or two too high; a video that ends earlier than that is taken as damaged.
+#: be a frame or two too high; a video that ends earlier than that (in frames and in time) is
+#: taken as damaged.
 _COUNT_SLACK = 2
 #: Damaged frames (:func:`frozen_frames`): a block (16 x 16 pixels) whose mean absolute difference
 #: to the previous frame is under this many grey levels is unchanged ...
@@ -67,10 +78,19 @@ def frozen_frames(unchanged: list[float]) -> list[tuple[int, float]]:
     found = []
     for t in range(2, len(share)):
         after = share[t + 1] if t + 1 < len(share) else 0.0
-        if share[t] >= _COPY_SHARE and share[t - 1] <= _MOVING_SHARE and after <= _MOVING_SHARE:
+        partial = _COPY_SHARE <= share[t] < 1.0  # a whole copy is a repeated frame
+        if partial and share[t - 1] <= _MOVING_SHARE and after <= _MOVING_SHARE:
             found.append((t, share[t]))
     duplicated = len(found) >= 3 and len(found) * _DUPLICATE_RATE > len(share)  # a frame-rate conversion
     return [] if duplicated else found
+
+
+def _ends_in_time(last_ms: float, announced: int, fps: float) -> bool:
+    """Whether the last decoded frame, at ``last_ms``, is within ``_COUNT_SLACK`` frames of the
+    end that ``announced`` frames at ``fps`` put it at (a count estimated from the duration)."""
+    if not fps > 0 or not last_ms > 0:
+        return False
+    return last_ms >= (announced - 1 - _COUNT_SLACK) * 1000.0 / fps
 
 
 class VideoSequence(Sequence):
@@ -98,14 +118,16 @@ class VideoSequence(Sequence):
 
     def _count(self) -> int:
         capture = self._open()
-        count, previous, unchanged = 0, None, []
+        count, previous, unchanged, last_ms = 0, None, [], 0.0
         try:
             announced = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+            fps = float(capture.get(cv2.CAP_PROP_FPS))
             while True:
                 ok, bgr = capture.read()
                 if not ok or bgr is None:
                     break
                 count += 1
+                last_ms = float(capture.get(cv2.CAP_PROP_POS_MSEC))
                 grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
                 if previous is not None and previous.shape == grey.shape:
                     unchanged.append(unchanged_share(previous, grey))
@@ -114,10 +136,15 @@ class VideoSequence(Sequence):
             capture.release()
         if count == 0:
             raise ValueError(f"{self.path}: OpenCV opens it but decodes no frame")
-        if announced > 0 and count < announced - _COUNT_SLACK:
+        if announced > 0 and count < announced - _COUNT_SLACK and not _ends_in_time(last_ms, announced, fps):
             raise ValueError(
                 f"{self.path}: frame {count} cannot be decoded, though the file announces {announced} frames "
                 "(truncated or damaged)"
+            )
+        repeated = sum(share >= 1.0 for share in unchanged)
+        if repeated:
+            log.warning(
+                "%s: %d frame(s) repeat their predecessor whole (a frame-rate conversion?): kept", self.path, repeated
             )
         frozen = frozen_frames(unchanged)
         if frozen:
