@@ -53,6 +53,13 @@ class RunLog:
         else:
             self.tensorboard = SummaryWriter(str(run / "tensorboard"), purge_step=resume_step + 1)
 
+    def has_row(self, step: int, split: str) -> bool:
+        """Whether metrics.jsonl holds a row of ``split`` (``"val"``; ``"train"``: rows without one) at ``step``."""
+        if not (self.enabled and self.metrics.is_file()):
+            return False
+        rows = (json.loads(row) for logged, row in _read_rows(self.metrics) if logged == step)
+        return any(row.get("split", "train") == split for row in rows)
+
     def scalars(self, row: dict[str, Any]) -> None:
         """Append ``row`` (``step`` and numbers; ``"split": "val"`` for validation) to metrics.jsonl."""
         if not self.enabled:

@@ -183,10 +183,11 @@ def _record(cfg: TrainConfig, world: World, amp: bool, init: str) -> dict[str, A
     }
 
 
-#: Options a resumed run may change (``--epochs`` to train on, how it logs, where it runs); the
-#: others come from ``RUN/config.json`` and must not be given with other values.
+#: Options a resumed run may change (``--epochs`` to train on, how it logs, where it runs; the run
+#: folder itself, however the path to it is written); the others come from ``RUN/config.json``
+#: and must not be given with other values.
 RESUMABLE = (
-    "data", "epochs", "workers", "device", "amp", "log_every", "image_every", "checkpoint_every",
+    "data", "output", "epochs", "workers", "device", "amp", "log_every", "image_every", "checkpoint_every",
     "keep_checkpoints", "val_batches", "val_depth", "val_crop", "best_metric", "resume",
 )  # fmt: skip
 
@@ -231,9 +232,8 @@ def resume_config(output: str | Path, given: dict[str, Any]) -> TrainConfig:
         raise UserError(
             f"--resume: {run} was trained with other options ({detail}); leave them out to continue the run as it was"
         )
-    output_given = values.get("output")
     values |= given
-    values["output"] = str(output) if output_given is None else values["output"]
+    values["output"] = str(output)
     values["resume"] = True
     return config_from_options(values)
 
@@ -350,7 +350,8 @@ def _train(
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         schedule.load_state_dict(state["schedule"])
-        scaler.load_state_dict(state["scaler"])
+        if state["scaler"]:  # {} from a run without mixed precision (on a CPU, --no-amp)
+            scaler.load_state_dict(state["scaler"])
         set_rng_state(state["rng"][min(world.rank, len(state["rng"]) - 1)])
         step = int(state["step"])
     else:
@@ -372,6 +373,13 @@ def _train(
         dataset, draws, batch_size=cfg.batch_size, workers=cfg.workers, pin_memory=world.device.type == "cuda"
     )
     saved = step if state is not None else None  # the step the newest checkpoint holds
+    if world.main and val and state is not None and step and step % cfg.epoch_size == 0:
+        if not logger.has_row(step, "val"):  # stopped between the epoch's last step and its validation
+            scores = _validate(model, val, cfg, world, step, step // cfg.epoch_size - 1, val_depth, val_crop, progress)
+            logger.scalars(scores)
+            if last is not None:
+                best.consider(scores, last, step)
+            say(f"validation of epoch {step // cfg.epoch_size}, which the stop had left out: " + _scores(scores))
     signum = None
     started, first_step = time.monotonic(), step
     empty = 0  # steps in a row whose loss counted no pixel
@@ -527,11 +535,16 @@ def _epoch_line(
         snippets = len(losses) * cfg.batch_size
         parts[0] += f": train loss {np.mean(losses):.4g} over {len(losses)} steps ({snippets} snippets)"
     if scores is not None:
-        shown = [f"val loss {scores['loss']:.4g}"]
-        shown += [f"{k} {scores[k]:.4g}" for k in ("abs_rel", "rmse", "a1") if k in scores]
-        parts.append(", ".join(shown) + f" ({scores['snippets']} snippets)")
+        parts.append(_scores(scores))
     parts.append(f"{format_seconds(seconds)} this epoch, run ETA {format_seconds(eta)}")
     return " | ".join(parts)
+
+
+def _scores(scores: dict) -> str:
+    """``val loss 0.201, abs_rel 0.31 (9 snippets)``."""
+    shown = [f"val loss {scores['loss']:.4g}"]
+    shown += [f"{k} {scores[k]:.4g}" for k in ("abs_rel", "rmse", "a1") if k in scores]
+    return ", ".join(shown) + f" ({scores['snippets']} snippets)"
 
 
 class _Best:
@@ -543,10 +556,16 @@ class _Best:
         self.record = run / "checkpoints" / "best.json"
         self.metric, self.say, self.warned = metric, say, False
         self.higher = metric in ("a1", "a2", "a3")
+        self.value: float | None = None
         try:
-            self.value: float | None = float(json.loads(self.record.read_text())["value"])
+            record = json.loads(self.record.read_text())
+            kept, value = record["metric"], float(record["value"])
         except (OSError, ValueError, KeyError, TypeError):
-            self.value = None
+            return
+        if kept == metric:
+            self.value = value
+        else:  # a resumed run's --best-metric: an old value of another metric says nothing
+            say(f"best.pt was the best by {kept} (step {record.get('step')}): from now on, by {metric}")
 
     def consider(self, scores: dict, checkpoint: Path, step: int) -> None:
         if self.metric not in scores:

@@ -126,6 +126,48 @@ def test_an_interrupt_checkpoints_the_last_step_and_resume_continues_exactly(
         torch.testing.assert_close(final_a[key], final_b[key], rtol=1e-4, atol=1e-5)
 
 
+def test_a_run_without_mixed_precision_resumes_with_it(small_vis_dataset, tmp_path, monkeypatch):
+    """A CPU run's checkpoint holds a disabled GradScaler's {}; resumed where AMP is on (a GPU,
+    which config.json's requested "amp": true asks for), the scaler starts afresh."""
+    run_dir = tmp_path / "run"
+    assert CliRunner().invoke(main, _train_args(small_vis_dataset, run_dir)).exit_code == 0
+    assert load_checkpoint(list_checkpoints(run_dir)[-1][1])["scaler"] == {}
+    scaler = torch.amp.GradScaler
+    monkeypatch.setattr(torch.amp, "GradScaler", lambda device, enabled: scaler("cpu", enabled=True))
+    result = CliRunner().invoke(main, _train_args(small_vis_dataset, run_dir, "--epochs", "2", "--resume"))
+    assert result.exit_code == 0, result.output
+    assert load_checkpoint(list_checkpoints(run_dir)[-1][1])["scaler"]["scale"] > 0
+
+
+def test_a_stop_at_an_epochs_last_step_leaves_its_validation_to_the_resumed_run(
+    small_vis_dataset, tmp_path, monkeypatch
+):
+    from insta_dm.model import InstaDM
+
+    forward, calls = InstaDM.forward, {"n": 0}
+
+    def interrupted(self, batch, **kw):
+        calls["n"] += 1
+        if calls["n"] == 2:  # during step 2, the first epoch's last
+            os.kill(os.getpid(), signal.SIGTERM)
+        return forward(self, batch, **kw)
+
+    monkeypatch.setattr(InstaDM, "forward", interrupted)
+    run_dir = tmp_path / "run"
+    args = _train_args(small_vis_dataset, run_dir, "--epochs", "2", "--epoch-size", "2", "--val-batches", "1")
+    assert CliRunner().invoke(main, args).exit_code == 128 + signal.SIGTERM
+    assert [r["step"] for r in _rows(run_dir) if r.get("split") == "val"] == []
+    monkeypatch.setattr(InstaDM, "forward", forward)
+    resumed = CliRunner().invoke(main, [*args, "--resume"])
+    assert resumed.exit_code == 0, resumed.output
+    assert "validation of epoch 1, which the stop had left out: val loss" in resumed.output
+    assert [(r["step"], r["epoch"]) for r in _rows(run_dir) if r.get("split") == "val"] == [(2, 1), (4, 2)]
+    # resumed again at the end: the validation is there, nothing is repeated
+    again = CliRunner().invoke(main, [*args, "--resume"])
+    assert again.exit_code == 0 and "which the stop had left out" not in again.output
+    assert len([r for r in _rows(run_dir) if r.get("split") == "val"]) == 2
+
+
 def test_an_update_that_makes_a_weight_non_finite_stops_and_saves_nothing_of_it(
     small_vis_dataset, tmp_path, monkeypatch
 ):

@@ -79,6 +79,29 @@ def test_validation_scores_depth_against_the_synth_truth(driving_run):
         assert 0 < row["abs_rel"] < 10 and 0 <= row["a1"] <= 1 and row["snippets"] == 1
 
 
+def test_resume_takes_the_run_folder_however_its_path_is_written(driving_run, driving_vis_dataset, monkeypatch):
+    run, _, _ = driving_run
+    monkeypatch.chdir(run.parent)
+    for output in (f"{run}/", f"./{run.name}", f"../{run.parent.name}/{run.name}"):
+        args = ["train", "--data", str(driving_vis_dataset), "--output", output, "--epochs", "3", "--resume"]
+        result = CliRunner().invoke(main, args)
+        assert result.exit_code == 0, result.output  # 3 epochs done: nothing to train
+
+
+def test_resume_with_another_best_metric_starts_its_best_afresh(driving_run, driving_vis_dataset, tmp_path):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(driving_run[0], run)
+    args = ["train", "--data", str(driving_vis_dataset), "--output", str(run), "--epochs", "4", "--resume"]
+    result = CliRunner().invoke(main, [*args, "--best-metric", "a1"])
+    assert result.exit_code == 0, result.output
+    assert "best.pt was the best by abs_rel (step " in result.stderr and "from now on, by a1" in result.stderr
+    best = json.loads((run / "checkpoints" / "best.json").read_text())
+    assert best["metric"] == "a1" and best["step"] == 4  # the only a1 value counted; abs_rel's old best is not
+    assert best["value"] == pytest.approx(_rows(run, "val")[-1]["a1"])
+
+
 @pytest.mark.parametrize(
     ("reader", "option", "crop"),
     [("kitti", "auto", "garg"), ("folder", "auto", "none"), (None, "auto", "none"), ("kitti", "none", "none"),
