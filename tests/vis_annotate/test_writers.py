@@ -333,6 +333,9 @@ class TestSplit:
     def test_cameras_of_a_drive_share_a_split(self):
         assert split_group("2011_09_26_drive_0001_sync_02") == "2011_09_26_drive_0001_sync"
         assert split_group("clip_12") == "clip_12"
+        assert [split_group(f"clip_{i:02d}") for i in range(4)] == ["clip_00", "clip_01", "clip_02", "clip_03"]
+        train, val = split_sequences([f"clip_{i:02d}" for i in range(4)], val_fraction=0.5)
+        assert val and train  # four clips, not one group
         train, val = split_sequences(KITTI, val_fraction=0.3)
         for name in val:
             assert name[:-2] + ("03" if name.endswith("02") else "02") in val
@@ -345,7 +348,8 @@ class TestSplit:
     def test_guarantees(self):
         assert split_sequences([]) == ([], [])
         assert split_sequences(["only"]) == (["only"], [])
-        assert split_sequences(["a_02", "a_03"]) == (["a_02", "a_03"], [])  # one group
+        drive = "2011_09_26_drive_0001_sync"
+        assert split_sequences([f"{drive}_02", f"{drive}_03"]) == ([f"{drive}_02", f"{drive}_03"], [])  # one group
         train, val = split_sequences(["a", "b"])
         assert len(train) == 1 and len(val) == 1
         train, val = split_sequences([f"s{i}" for i in range(5)], val_fraction=0.99)

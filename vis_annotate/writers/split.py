@@ -4,10 +4,11 @@ How a name is assigned:
 
 0. A name in the caller's ``held_out`` set goes to neither file (test drives: training or
    validating on them leaks the test set; the caller records the set in ``manifest.json``).
-1. Its *group* is the name without a trailing KITTI camera suffix ``_00`` .. ``_03``
+1. Its *group* is a KITTI drive's name without its camera suffix ``_00`` .. ``_03``
    (``2011_09_26_drive_0001_sync_02`` and ``..._sync_03`` form the group
    ``2011_09_26_drive_0001_sync``), so both cameras of a drive land in the same split, as in
-   SC-SfMLearner's preparation. Other names are their own group.
+   SC-SfMLearner's preparation. Other names are their own group (``clip_01`` and ``clip_02`` are
+   two clips).
 2. The group goes to val when ``u < val_fraction``, where ``u`` in [0, 1) is the first 8 bytes
    of ``sha256(f"{seed}:{group}")`` read as a big-endian integer and divided by 2**64.
    The decision depends on the group name and the seed only: shards agree without
@@ -30,12 +31,13 @@ from vis_annotate.writers.atomic import write_bytes
 
 __all__ = ["split_group", "split_sequences", "unfit_for_a_line", "write_split", "read_split"]
 
-_CAMERA_SUFFIX = re.compile(r"_0[0-3]$")
+_CAMERA_SUFFIX = re.compile(r"(_drive_\d{4}_sync)_0[0-3]$")
 
 
 def split_group(name: str) -> str:
-    """The group of a sequence name: the name without a trailing ``_00`` .. ``_03`` camera suffix."""
-    return _CAMERA_SUFFIX.sub("", name)
+    """The group of a sequence name: a KITTI drive's name without its ``_00`` .. ``_03`` camera
+    suffix; any other name itself."""
+    return _CAMERA_SUFFIX.sub(r"\1", name)
 
 
 def unfit_for_a_line(name: str) -> str | None:
