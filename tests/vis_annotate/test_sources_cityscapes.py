@@ -121,3 +121,20 @@ def test_end_to_end_with_the_preset(tree, tmp_path):
     assert stems == [f"frankfurt_000001_0000{f:02d}_leftImg8bit" for f in (7, 8, 10)]
     manifest = json.loads((out / "manifest.json").read_text())
     assert sorted(manifest["sequences"]) == NAMES and manifest["split"]["held_out"] == []
+
+
+def test_a_plan_lists_each_city_and_camera_folder_once(tree, monkeypatch):
+    """A city holds hundreds of snippets: listing its folder again for each made planning quadratic."""
+    listed: list[Path] = []
+    iterdir = Path.iterdir
+
+    def counted(self):
+        listed.append(self)
+        return iterdir(self)
+
+    monkeypatch.setattr(Path, "iterdir", counted)
+    src = preset_source(tree)
+    sequences = [src.sequence(name) for name in src.names()]
+    assert [len(seq) for seq in sequences] == [3, 3, 4]
+    assert len(listed) == len(set(listed))  # aachen's frames and cameras once, for its two snippets
+    assert sequences[1].calibration.name == "aachen_000000_000001_camera.json"  # its recording's

@@ -90,12 +90,27 @@ class CityscapesSource:
             raise FileNotFoundError(f"{self.root / FRAMES} does not exist")
         self.options = options or FrameOptions()
         self.min_frames = min_frames
+        # Each folder listed once: a city holds hundreds of snippets of 30 frames, and a plan asks
+        # for every snippet of it (listing the city again for each took minutes).
+        self._snippets: dict[Path, dict[str, list[Path]]] = {}
+        self._cameras: dict[Path, list[str]] = {}
+
+    def _city(self, city_dir: Path) -> dict[str, list[Path]]:
+        if city_dir not in self._snippets:
+            self._snippets[city_dir] = _snippets(city_dir)
+        return self._snippets[city_dir]
+
+    def _camera_names(self, folder: Path) -> list[str]:
+        """The sorted file names of a camera folder ([] if there is none)."""
+        if folder not in self._cameras:
+            self._cameras[folder] = sorted(p.name for p in folder.iterdir()) if folder.is_dir() else []
+        return self._cameras[folder]
 
     def names(self) -> list[str]:
         """Sorted names of the snippets with at least ``min_frames`` frames."""
         names = []
         for city_dir in sorted(d for d in (self.root / FRAMES).glob("*/*") if d.is_dir()):
-            for name, files in _snippets(city_dir).items():
+            for name, files in self._city(city_dir).items():
                 if len(files) >= self.min_frames:
                     names.append(name)
                 else:
@@ -114,12 +129,12 @@ class CityscapesSource:
             ValueError: no such snippet under ``root``.
         """
         city = name.rsplit("_", 2)[0]
-        found = [(d, files) for d in (self.root / FRAMES).glob(f"*/{city}") if (files := _snippets(d).get(name))]
+        found = [(d, files) for d in (self.root / FRAMES).glob(f"*/{city}") if (files := self._city(d).get(name))]
         if not found:
             raise ValueError(f"no Cityscapes snippet {name!r} in {self.root / FRAMES}")
         city_dir, files = found[0]
         cameras = self.root / CAMERAS / city_dir.parent.name / city_dir.name
-        camera_file = _camera_file(cameras, files)
+        camera_file = _camera_file(cameras, self._camera_names(cameras), files)
 
         def camera(h: int, w: int) -> np.ndarray:
             if camera_file is None:
@@ -132,15 +147,17 @@ class CityscapesSource:
         return ImageSequence(name, files, options=self.options, camera=camera, calibration=camera_file)
 
 
-def _camera_file(folder: Path, files: list[Path]) -> Path | None:
-    """The camera file of a frame of the snippet, else of another frame of its recording, else None."""
+def _camera_file(folder: Path, names: list[str], files: list[Path]) -> Path | None:
+    """The camera file of a frame of the snippet, else of another frame of its recording, else
+    None; ``names`` are the files in ``folder``, sorted."""
+    present = set(names)
     for p in files:
-        candidate = folder / f"{p.stem.removesuffix('_leftImg8bit')}_camera.json"
-        if candidate.is_file():
-            return candidate
+        candidate = f"{p.stem.removesuffix('_leftImg8bit')}_camera.json"
+        if candidate in present:
+            return folder / candidate
     recording = files[0].stem.removesuffix("_leftImg8bit").rsplit("_", 1)[0]  # <city>_<seq>
-    others = sorted(folder.glob(f"{recording}_*_camera.json"))
-    return others[0] if others else None
+    others = [n for n in names if n.startswith(f"{recording}_") and n.endswith("_camera.json")]
+    return folder / others[0] if others else None
 
 
 def cityscapes_source(root: str | Path, *, options: FrameOptions | None = None) -> CityscapesSource | FolderSource:
