@@ -8,10 +8,12 @@
 # computes the same assignment by frame count, so the pods need not talk to each other. OUT is a
 # ReadWriteMany volume all pods mount; the last pod to finish writes the dataset files.
 #
-# A pod that fails (a sequence failed: exit status 1) is restarted with the same index, so it
-# retries that shard's failed and pending sequences and skips those done. Pods of an Indexed Job
-# keep the hostname <job>-<index> across restarts, so the new pod takes over its predecessor's
-# locks (same host, process gone). Afterwards:
+# A pod that fails (a sequence failed: exit status 1; killed for memory) is replaced with the same
+# index, so it retries that shard's failed and pending sequences and skips those done. The new pod
+# keeps the hostname <job>-<index> (and, on the same node, its boot id) in a new pid namespace, so
+# it cannot see whether the old pod's process runs: it takes over the locks of its own index's
+# pods, since with podReplacementPolicy: Failed Kubernetes starts it only once the old pod has
+# ended (on another node, the other boot id says so). Afterwards:
 #   kubectl exec ... -- vis-annotate status --output /shared/kitti_vis
 apiVersion: batch/v1
 kind: Job
@@ -22,6 +24,7 @@ spec:
   completions: 16
   parallelism: 16
   backoffLimitPerIndex: 2        # Kubernetes >= 1.29; older clusters: backoffLimit for the whole job
+  podReplacementPolicy: Failed   # a replacement starts once the old pod has ended (Kubernetes >= 1.29)
   template:
     spec:
       restartPolicy: Never

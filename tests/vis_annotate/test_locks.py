@@ -149,6 +149,27 @@ def test_a_lock_of_another_pid_namespace_is_named_and_one_of_before_a_reboot_tak
     assert acquire(path).holder.boot == boot
 
 
+def test_a_kubernetes_pods_replacement_takes_over_its_predecessors_lock(tmp_path, sleeper, monkeypatch):
+    """An Indexed Job's pod restarted on its node keeps the host name and boot id, in a new pid namespace."""
+    from vis_annotate.run.lock import _boot_and_namespace
+
+    boot, namespace = _boot_and_namespace()
+    if boot is None or namespace is None:
+        pytest.skip("no boot id or pid namespace in /proc here")
+    path = tmp_path / "lock.json"
+    before = replace(holder_of(sleeper.pid), boot=boot, pid_namespace=namespace + 1, job_index="3")
+    for index in (None, "4"):  # not a pod of the job, or another index's pod: cannot tell
+        if index is None:
+            monkeypatch.delenv("JOB_COMPLETION_INDEX", raising=False)
+        else:
+            monkeypatch.setenv("JOB_COMPLETION_INDEX", index)
+        write_lock(path, before)
+        with pytest.raises(LockedError, match="delete the file if that run is gone"):
+            acquire(path)
+    monkeypatch.setenv("JOB_COMPLETION_INDEX", "3")
+    assert acquire(path).holder.job_index == "3"
+
+
 def test_releasing_never_removes_another_holders_lock(tmp_path, sleeper):
     path = tmp_path / "lock.json"
     lock = acquire(path)

@@ -75,6 +75,11 @@ class LockHolder:
         boot: the host's boot id, None where unknown (and in locks of older versions).
         pid_namespace: the process's pid namespace (containers sharing a host name have their
             own), None where unknown.
+        job_index: the ``JOB_COMPLETION_INDEX`` of a Kubernetes Indexed Job's pod, None elsewhere.
+            A pod's replacement keeps its host name, and its boot id on the same node, in a new
+            pid namespace: a lock of the same host and index, in another namespace, is its
+            predecessor's, which Kubernetes replaces only once it has ended (the job's
+            ``podReplacementPolicy: Failed``, docs/jobs/annotate-indexed-job.yaml).
     """
 
     host: str
@@ -84,12 +89,15 @@ class LockHolder:
     token: str
     boot: str | None = None
     pid_namespace: int | None = None
+    job_index: str | None = None
 
     @classmethod
     def this_process(cls) -> LockHolder:
         pid = os.getpid()
         since = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-        return cls(platform.node(), pid, _process_start(pid), since, uuid.uuid4().hex, *_boot_and_namespace())
+        boot, namespace = _boot_and_namespace()
+        index = os.environ.get("JOB_COMPLETION_INDEX")
+        return cls(platform.node(), pid, _process_start(pid), since, uuid.uuid4().hex, boot, namespace, index)
 
     def alive(self) -> bool | None:
         """Whether the holder's process still runs; None when that cannot be told from here (it ran
@@ -100,6 +108,9 @@ class LockHolder:
         if None not in (self.boot, boot) and self.boot != boot:
             return False  # the host was restarted since: no process of before runs
         if None not in (self.pid_namespace, namespace) and self.pid_namespace != namespace:
+            index = os.environ.get("JOB_COMPLETION_INDEX")
+            if index is not None and self.job_index == index:
+                return False  # this pod's predecessor (the class docstring)
             return None  # its pid means another process here
         try:
             os.kill(self.pid, 0)
