@@ -57,6 +57,36 @@ def test_read_returns_rgb(tmp_path):
     assert rgb.shape == (20, 30, 3) and rgb[0, 0, 0] == 200
 
 
+def _with_sbit(png: bytes, bits: list[int]) -> bytes:
+    """``png`` with an sBIT chunk (significant bits per channel) after its IHDR."""
+    import struct
+    import zlib
+
+    data = bytes(bits)
+    chunk = struct.pack(">I", len(data)) + b"sBIT" + data + struct.pack(">I", zlib.crc32(b"sBIT" + data))
+    return png[:33] + chunk + png[33:]
+
+
+@pytest.mark.parametrize("channels", [1, 3, 4])
+def test_a_16_bit_png_is_read_by_its_significant_bits(tmp_path, channels):
+    """A camera's 12-bit samples stored unscaled in 16 bits, as its sBIT chunk says: not black."""
+    x, y = np.meshgrid(np.arange(30) * 140, np.arange(20) * 200)
+    rgb12 = np.stack([x, y, np.full((20, 30), 4095)], -1)
+    image = x if channels == 1 else np.dstack([rgb12[..., ::-1], np.full((20, 30), 4095)])[..., :channels]
+    ok, png = cv2.imencode(".png", image.astype(np.uint16))
+    d = tmp_path / "s"
+    d.mkdir()
+    for t in range(2):
+        (d / f"{t}.png").write_bytes(_with_sbit(png.tobytes(), [12] * channels))
+    got = FolderSource(tmp_path).sequence("s").read(0)
+    expected = np.round(rgb12 * 255 / 4095).astype(np.uint8)
+    if channels == 1:
+        expected = np.repeat(expected[..., :1], 3, -1)
+    np.testing.assert_array_equal(got, expected)
+    (d / "0.png").write_bytes(png.tobytes())  # no sBIT: all 16 bits significant, OpenCV's high byte
+    assert FolderSource(tmp_path).sequence("s").read(0).max() == 4095 >> 8
+
+
 def test_resize_scales_intrinsics_about_pixel_centres(tmp_path):
     write_frames(tmp_path / "s", ["0.png", "1.png"], h=20, w=30)
     K = np.array([[30.0, 0, 14.5], [0, 30.0, 9.5], [0, 0, 1]])

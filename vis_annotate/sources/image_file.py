@@ -4,6 +4,10 @@ OpenCV decodes a truncated JPEG (an interrupted copy) without an error: the rows
 out grey. So before decoding, the file's structure is walked to its end marker: a JPEG's
 segments and scans up to its end-of-image marker, a PNG's chunks up to ``IEND``. Whatever follows
 the end (the video some phones append to a photo) is ignored.
+
+A 16-bit PNG is brought to 8 bits by its significant bits: all 16 (OpenCV's own conversion, the
+high byte) unless an ``sBIT`` chunk says fewer, as a camera's 10- or 12-bit samples stored
+unscaled in 16 bits should (PNG spec, 12.5): read by the high byte, a 12-bit frame is black.
 """
 
 from __future__ import annotations
@@ -85,7 +89,40 @@ def read_image(path: str | Path) -> np.ndarray:
             raise ValueError(
                 f"{path}: truncated or corrupt {kind}, it ends before its {end} (copy the frame again, or remove it)"
             )
-    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    bits = _png_significant_bits(data) if data.startswith(_PNG) else None
+    if bits is None:
+        bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    else:
+        bgr = _to_8_bits(cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED), bits)
     if bgr is None:
         raise ValueError(f"{path}: cannot be read as an image (replace the frame, or remove it)")
     return bgr
+
+
+def _png_significant_bits(data: bytes) -> int | None:
+    """The significant bits of a 16-bit PNG's colour samples when its ``sBIT`` chunk says fewer
+    than 16 (the most of its grey or colour channels), else None."""
+    if len(data) < 33 or data[12:16] != b"IHDR" or data[24] != 16:
+        return None
+    colour_channels = 1 if data[25] in (0, 4) else 3  # grey (+ alpha) / RGB (+ alpha)
+    pos = len(_PNG)
+    while pos + 8 <= len(data):
+        length, kind = int.from_bytes(data[pos : pos + 4], "big"), data[pos + 4 : pos + 8]
+        if kind in (b"IDAT", b"IEND"):
+            return None  # sBIT comes before the image data
+        if kind == b"sBIT":
+            bits = max(data[pos + 8 : pos + 8 + min(length, colour_channels)], default=16)
+            return bits if 0 < bits < 16 else None
+        pos += 12 + length
+    return None
+
+
+def _to_8_bits(image: np.ndarray | None, bits: int) -> np.ndarray | None:
+    """BGR ``[H, W, 3]`` uint8 of a decoded 16-bit image (``[H, W]``, ``[H, W, 3 | 4]``) whose
+    samples have ``bits`` significant bits."""
+    if image is None or image.dtype != np.uint16:
+        return None
+    scaled = np.clip(image.astype(np.float32) * (255.0 / (2**bits - 1)), 0, 255).round().astype(np.uint8)
+    if scaled.ndim == 2:
+        return cv2.cvtColor(scaled, cv2.COLOR_GRAY2BGR)
+    return np.ascontiguousarray(scaled[..., :3])
