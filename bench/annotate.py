@@ -33,7 +33,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 HERE = Path(__file__).resolve()
-STAGES = ("read", "segment", "flow", "occlusion", "track", "write")
+STAGES = ("read", "segment", "flow", "occlusion", "track", "write", "sync")
 OTHERS = "others' cores"  # the CPUs other processes kept busy during a measurement, on average
 
 

@@ -9,6 +9,7 @@ import errno
 import os
 import shutil
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -178,3 +179,24 @@ def test_a_real_full_disk_then_space_freed(synth, fresh, tmp_path, jobs):
         assert dataset_files(out) == dataset_files(fresh)
     finally:
         subprocess.run(["umount", str(disk)], check=False)
+
+
+def test_a_finished_sequences_lock_goes_with_its_done_json(synth, tmp_path, monkeypatch):
+    """Not once the next sequence is linked: a kill in between left a done sequence locked."""
+    from vis_annotate.run import sequence
+
+    out, seen = tmp_path / "out", []
+    link = sequence._Annotation.link
+
+    def second_waits(self):
+        if self.planned.name == "seq0001":
+            first = out / STATE / "seq0000"
+            deadline = time.monotonic() + 30
+            while (first / "lock.json").exists() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            seen.append(((first / "done.json").is_file(), (first / "lock.json").exists()))
+        return link(self)
+
+    monkeypatch.setattr(sequence._Annotation, "link", second_waits)
+    assert run(config(synth, out), progress=False).merged
+    assert seen == [(True, False)]

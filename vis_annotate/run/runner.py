@@ -260,6 +260,13 @@ def _annotate_here(
     """Annotate ``todo`` in this process, each under its lock; names go to ``outcomes``."""
     held: dict[str, Lock] = {}
 
+    def release(planned: PlannedSequence) -> None:
+        # A finished sequence's lock goes with its done.json, not once the next one is linked: a
+        # kill in between left it to block any later run from another host.
+        (state_dir(cfg.output, planned.name) / "failed.json").unlink(missing_ok=True)
+        if (lock := held.pop(planned.name, None)) is not None:
+            lock.release()
+
     def claimed() -> Iterator[PlannedSequence]:
         for planned in todo:
             try:
@@ -279,18 +286,20 @@ def _annotate_here(
             opencv_single_threaded(),
             contextlib.closing(
                 annotate_sequences(
-                    cfg, claimed(), force=force, stages=stages, progress="auto" if progress else "off"
-                )
+                    cfg, claimed(), force=force, stages=stages, progress="auto" if progress else "off",
+                    finished=release,
+                )  # fmt: skip
             ) as results,
         ):
             for planned, outcome in _progress(results, len(todo), progress):
                 try:
                     ok = _record(cfg, planned, outcome, fail_fast)
                 finally:
-                    held.pop(planned.name).release()
+                    if (lock := held.pop(planned.name, None)) is not None:
+                        lock.release()
                 outcomes["done" if ok else "failed"].append(planned.name)
     finally:
-        for lock in held.values():  # interrupted: the sequences under way stay pending
+        for lock in list(held.values()):  # interrupted: the sequences under way stay pending
             lock.release()
 
 

@@ -21,7 +21,7 @@ import contextlib
 import json
 import logging
 from collections import Counter
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -244,6 +244,7 @@ class _Annotation:
         self.cache.close()
         h, w = self.shape[:2]
         write_json(self.state / "ytvis.json", timed("write", ytvis_sequence, name, stems, h, w, tracked))
+        timed("sync", sync_to_disk, self.state)  # the files on the disk before the marker that vouches for them
         stats = {
             "config": cfg.sequence_digest(),
             "inputs": self.planned.inputs_digest,
@@ -259,7 +260,6 @@ class _Annotation:
             "seconds": {k: round(v, 3) for k, v in sorted(timed.seconds.items())},
             "review": self.tracker.review(),
         }
-        sync_to_disk(self.state)  # the files on the disk before the marker that vouches for them
         write_json(self.state / "done.json", stats)  # last: marks the sequence complete
         return stats
 
@@ -295,9 +295,11 @@ def annotate_sequences(
     force: bool = False,
     stages: dict | None = None,
     progress: str = "off",
+    finished: Callable[[PlannedSequence], None] | None = None,
 ) -> Iterator[tuple[PlannedSequence, dict | Exception]]:
     """:func:`annotate_sequence` on each sequence in turn, the finish of one (its tracked masks
-    written on a thread) overlapping the linking of the next.
+    written on a thread) overlapping the linking of the next. ``finished`` is called on that
+    thread with each sequence whose ``done.json`` is written, before the next one is yielded.
 
     Yields:
         Each sequence, in order, with its stats or the exception that failed it (a
@@ -310,7 +312,10 @@ def annotate_sequences(
             try:
                 annotation = _Annotation(cfg, planned, force, stages, progress)
                 annotation.link()
-                current: tuple[PlannedSequence, Future | Exception] = (planned, finisher.submit(annotation.finish))
+                current: tuple[PlannedSequence, Future | Exception] = (
+                    planned,
+                    finisher.submit(_finish, annotation, planned, finished),
+                )
             except Exception as e:
                 current = (planned, e)
             if previous is not None:
@@ -318,6 +323,13 @@ def annotate_sequences(
             previous = current
         if previous is not None:
             yield previous[0], _outcome(previous[1])
+
+
+def _finish(annotation: _Annotation, planned: PlannedSequence, finished: Callable | None) -> dict:
+    stats = annotation.finish()
+    if finished is not None:
+        finished(planned)
+    return stats
 
 
 def _stage_times(seconds: Counter[str], frames: int) -> str:
