@@ -28,6 +28,10 @@ from vis_annotate.track.config import TrackerConfig
 __all__ = ["RunConfig", "code_versions", "describe_preset", "load_preset", "preset_names", "resolve_config"]
 
 
+#: The options that name a weights file, whose path the digests leave out (what the file holds counts).
+_WEIGHTS_FILES = ("raft_weights", "segmenter_weights")
+
+
 @dataclass(frozen=True, kw_only=True)
 class RunConfig(SegmentConfig, FlowConfig):
     """Everything that decides what ``vis-annotate run`` writes.
@@ -141,8 +145,9 @@ class RunConfig(SegmentConfig, FlowConfig):
     def sequence_digest(self) -> str:
         """A short hash of the fields that decide a sequence's files (equal digests, equal files).
 
-        Left out: where the data lives (``input``, ``output``, ``detections``: shards may mount a shared file
-        system at different paths; the input files are hashed separately), the preset's name, the
+        Left out: where the data lives (``input``, ``output``, ``detections``, a weights file's path:
+        shards may mount a shared file system at different paths; the input files and the weights
+        are hashed separately, :mod:`vis_annotate.run.weights`), the preset's name, the
         dataset-wide ``val_fraction``, ``exclude_eigen_test`` and ``ytvis_classes`` (only :func:`~vis_annotate.run.runner.merge`
         uses them), where the models run and how many frames they take at once (``device``,
         ``batch_size``: shards on a CPU and on a GPU resume each other's work; a batch gives what
@@ -156,7 +161,8 @@ class RunConfig(SegmentConfig, FlowConfig):
         return _digest(self, set(self.to_dict()) - self._unused() - how, code_versions())
 
     def flow_digest(self) -> str:
-        """A short hash of the fields that decide the flows, and of the flow code's version."""
+        """A short hash of the fields that decide the flows, and of the flow code's version (RAFT's
+        weights by what the file holds, in the flow cache's key, not by its path)."""
         keys = {"height", "width", "flow", *FlowConfig.METHOD_FIELDS[self.flow]}
         if self.flow == "raft":
             keys.add("precision")  # float16 gives other flows
@@ -249,6 +255,8 @@ def code_versions() -> dict[str, int]:
 
 def _digest(cfg: RunConfig, keys: set[str], code: dict[str, int]) -> str:
     d = cfg.to_dict()
+    # Whether a weights file is named counts, not its path (digests of runs naming none unchanged).
+    d |= {k: "a file" for k in _WEIGHTS_FILES if d[k] is not None}
     values = {k: d[k] for k in sorted(keys)} | {"code": code}
     return hashlib.sha1(json.dumps(values, default=str).encode()).hexdigest()[:12]
 

@@ -58,6 +58,17 @@ def test_the_flow_digest_follows_the_methods_fields_only(method):
         assert (other.flow_digest() != cfg.flow_digest()) == (name in FlowConfig.METHOD_FIELDS[method]), name
 
 
+def test_a_weights_file_counts_by_what_it_holds_not_by_its_path():
+    """Shards may mount the weights at other paths: the same file must not redo their work (the
+    contents are hashed into each sequence's inputs and the flow cache's key)."""
+    cfg = RunConfig(
+        dataset="folder", input="/in", output="/out", segmenter="maskrcnn", segmenter_weights="/mnt/a/m.pth",
+        flow="raft", raft_weights="/mnt/a/raft.pth",
+    )  # fmt: skip
+    moved = dataclasses.replace(cfg, raft_weights="/shared/raft.pth", segmenter_weights="/shared/m.pth")
+    assert (moved.sequence_digest(), moved.flow_digest()) == (cfg.sequence_digest(), cfg.flow_digest())
+
+
 @pytest.mark.parametrize(
     ("values", "message"),
     [({"flow": "farneback"}, "--flow must be one of"), ({"segmenter_model": "v3"}, "--segmenter-model must be one of")],
