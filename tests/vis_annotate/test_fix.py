@@ -426,6 +426,31 @@ def test_a_kill_between_two_sequences_leaves_each_before_or_after(out, built, tm
         again.pop(rel), want.pop(rel)
     assert again == want
     assert_files_agree(out, SEQ) and assert_files_agree(out, "seq0001")
+    # the manifest lists the application whole: the sequence committed before the kill too
+    assert [e["sequences"] for e in json.loads((out / "manifest.json").read_text())["edits"]] == [
+        {SEQ: 1, "seq0001": 1}
+    ]
+
+
+def test_a_sequence_a_run_is_writing_stops_the_fix_before_anything_is_written(out, tmp_path):
+    from dataclasses import asdict
+
+    from vis_annotate.run.lock import LockedError, LockHolder
+
+    path = edit_file(
+        tmp_path / "e.json",
+        {"op": "delete_track", "sequence": SEQ, "track": 3},
+        {"op": "delete_track", "sequence": "seq0001", "track": 2},
+    )
+    before = snapshot(out)
+    lock = out / ".state" / "seq0001" / "lock.json"
+    lock.write_text(json.dumps(asdict(LockHolder.this_process())))  # a live writer
+    with pytest.raises(LockedError, match="seq0001: a run is writing it"):
+        fix(out, path)
+    lock.unlink()
+    assert snapshot(out) == before  # the first sequence untouched, the dataset files in place
+    fix(out, path)
+    assert_files_agree(out, SEQ) and assert_files_agree(out, "seq0001")
 
 
 def test_a_kill_after_the_commit_point_is_completed_by_the_next_command(out, tmp_path, monkeypatch):
@@ -445,6 +470,7 @@ def test_a_kill_after_the_commit_point_is_completed_by_the_next_command(out, tmp
     monkeypatch.undo()
     assert (out / ".state" / SEQ / "fix-commit.json").is_file()
     assert recover(out) == [SEQ]
+    assert json.loads((out / ".state" / "edits.json").read_text())[-1]["sequences"] == {SEQ: 1}
     assert not (out / ".state" / SEQ / "fix-commit.json").exists()
     assert not (out / ".state" / SEQ / "fix-staging").exists()
     fix(out, path)  # writes the dataset files the kill left unwritten; the sequence is not edited twice

@@ -11,8 +11,9 @@ flows and the split do not depend on tracks and stay.
 
 How it stays safe:
 
-- **Checked first.** Every edit is applied in memory to every sequence it names before anything is
-  written; a bad edit is one line naming the file and the edit's index, and nothing is written.
+- **Checked first.** Every edit is applied in memory to every sequence it names, and every such
+  sequence's lock is taken, before anything is written; a bad edit is one line naming the file and
+  the edit's index, a sequence a run is writing one line naming it, and nothing is written.
 - **Atomic per sequence.** A sequence's new files are written to ``.state/<seq>/fix-staging/``;
   then ``.state/<seq>/fix-commit.json`` lists the moves onto the final names (the commit point),
   the moves are made (``done.json`` last) and the journal removed. A kill before the journal leaves
@@ -31,6 +32,7 @@ How it stays safe:
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import shutil
@@ -120,6 +122,8 @@ def recover(out: str | Path) -> list[str]:
     for journal in sorted(state.glob(f"*/{JOURNAL}")):
         log.warning("%s: completing the fix a kill interrupted", journal.parent.name)
         _roll_forward(Path(out), journal)
+        record = applied_edits(out, journal.parent.name)[-1]  # the committed done.json's newest
+        _log_applied(Path(out), record["file"], record["sha256"], journal.parent.name, len(record["edits"]))
         done.append(journal.parent.name)
     for staging in state.glob(f"*/{STAGING}"):
         if not (staging.parent / JOURNAL).exists():
@@ -211,6 +215,19 @@ def _base_manifest(out: Path) -> tuple[dict, Path]:
     )
 
 
+def _log_applied(out: Path, file: str, sha256: str, name: str, count: int) -> None:
+    """Add a sequence just committed to ``.state/edits.json``'s entry of its edit file (a new entry
+    when there is none, or when that sequence is in it already: the file applied again after a run
+    discarded it). Written sequence by sequence, so that a fix stopped half way lists what it did."""
+    history = edits_log(out)
+    entry = next((e for e in reversed(history) if e.get("sha256") == sha256), None)
+    if entry is None or name in (entry.get("sequences") or {}):
+        entry = {"file": file, "sha256": sha256, "applied": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "sequences": {}}
+        history.append(entry)
+    entry["sequences"] = {**(entry.get("sequences") or {}), name: count}
+    write_json(out / STATE / EDITS_LOG, history, indent=2)
+
+
 def _write_dataset_files(out: Path, manifest: dict) -> None:
     names = sorted(manifest.get("sequences") or {})
     parts = [read_json(out / STATE / n / "ytvis.json") for n in names]
@@ -272,29 +289,22 @@ def fix(out: str | Path, edits: str | Path, *, check: bool = False, viewer: bool
     if not todo and manifest_path.name == "manifest.json":
         return summary
 
-    with wait_for(out / STATE / _MERGE_LOCK, _MERGE_WAIT_S):
+    with wait_for(out / STATE / _MERGE_LOCK, _MERGE_WAIT_S), contextlib.ExitStack() as locks:
+        for name in todo:  # every lock before anything is written: a busy sequence stops the fix whole
+            try:
+                locks.enter_context(acquire(out / STATE / name / _SEQUENCE_LOCK))
+            except LockedError as e:
+                raise LockedError(f"{name}: a run is writing it ({e}); fix it once the run is done") from None
         if manifest_path.name == "manifest.json":
             write_json(out / STATE / SET_ASIDE, manifest)
             # The manifest first: it says the dataset is whole.
             for file in ("manifest.json", "youtube_vis.json", "coco_instances.json"):
                 (out / file).unlink(missing_ok=True)
         for name in todo:
-            try:
-                lock = acquire(out / STATE / name / _SEQUENCE_LOCK)
-            except LockedError as e:
-                raise LockedError(f"{name}: a run is writing it ({e}); fix it once the run is done") from None
-            with lock:
-                seq = _edited(out, name, edit_file, class_map)
-                summary.ids[name] = _commit_sequence(out, seq, edit_file, class_map)
-                summary.fixed[name] = len(edit_file.of(name))
-        if summary.fixed:
-            log_entry = {
-                "file": edit_file.path,
-                "sha256": edit_file.sha256,
-                "applied": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                "sequences": dict(summary.fixed),
-            }
-            write_json(out / STATE / EDITS_LOG, [*edits_log(out), log_entry], indent=2)
+            seq = _edited(out, name, edit_file, class_map)
+            summary.ids[name] = _commit_sequence(out, seq, edit_file, class_map)
+            summary.fixed[name] = len(edit_file.of(name))
+            _log_applied(out, edit_file.path, edit_file.sha256, name, summary.fixed[name])
         _write_dataset_files(out, manifest)
         (out / STATE / SET_ASIDE).unlink(missing_ok=True)
         summary.dataset_files = True
