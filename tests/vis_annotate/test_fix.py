@@ -299,14 +299,35 @@ def test_accept_and_settled_entries_leave_the_review_list(out, tmp_path):
     ids = summary.ids[SEQ]
     left = review(out)
     settled = [e for e in entries if e is accepted or e["track"] == deleted_track]
+    settled += [e for e in entries if e["kind"] == "fragment" and e["detail"]["after"] == deleted_track]
     assert len(left) == len(entries) - len(settled)
-    expected = sorted(
-        ({**e, "track": ids[e["track"]]} for e in entries if e not in settled),
-        key=lambda e: (-e["doubt"], e["frame"], e["track"], e["kind"]),
-    )
-    assert left == expected
+    renamed = []
+    for e in entries:
+        if e in settled:
+            continue
+        e = {**e, "track": ids[e["track"]]}
+        if e["kind"] == "fragment":
+            old, new = e["detail"]["after"], ids[e["detail"]["after"]]
+            e["detail"] = {**e["detail"], "after": new}
+            e["message"] = e["message"].replace(f"after track {old} was", f"after track {new} was")
+        renamed.append(e)
+    assert left == sorted(renamed, key=lambda e: -e["doubt"])  # ties in the review's own order
     done = json.loads((out / ".state" / SEQ / "done.json").read_text())
     assert done["review"] == left and done["edits"][-1]["review_settled"] == len(settled)
+
+
+def test_a_fragment_entry_names_the_earlier_track_by_its_new_id():
+    from vis_annotate.fix.sequence import _fragment_renamed
+
+    entry = {
+        "kind": "fragment", "track": 2, "frame": 12, "doubt": 0.5,
+        "message": "starts at frame 12, 10 frame(s) after track 1 was last seen 0.4 object sizes away: one object in two tracks?",
+        "detail": {"after": 1, "gap": 10, "distance": 0.4},
+    }  # fmt: skip
+    renamed = _fragment_renamed(entry, {(1, 2): 5})  # the earlier track, last seen at frame 2, is 5 now
+    assert renamed["detail"]["after"] == 5 and "after track 5 was last seen" in renamed["message"]
+    assert _fragment_renamed(entry, {}) is None  # deleted: nothing to join
+    assert _fragment_renamed(entry, {(1, 2): 2}) is None  # merged into the entry's own track: settled
 
 
 # ---------- record, idempotence, atomicity ----------

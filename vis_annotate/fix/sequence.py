@@ -289,9 +289,26 @@ class SequenceTracks:
             tid = owner.get((entry["track"], entry["frame"]))
             if tid is None and entry["track"] in share:  # its frame deleted: the track that holds most of it
                 tid = min(share[entry["track"]].items(), key=lambda kv: (-kv[1], kv[0]))[0]
-            if tid is not None:
-                out.append({**entry, "track": tid})
-        return sorted(out, key=lambda e: (-e["doubt"], e["frame"], e["track"], e["kind"]))
+            if tid is None:
+                continue
+            entry = {**entry, "track": tid}
+            if entry["kind"] == "fragment" and (entry := _fragment_renamed(entry, owner)) is None:
+                continue
+            out.append(entry)
+        # Stable: entries of equal doubt keep the order the review gave them (module track.review).
+        return sorted(out, key=lambda e: -e["doubt"])
+
+
+def _fragment_renamed(entry: dict[str, Any], owner: Mapping[tuple[int, int], int]) -> dict[str, Any] | None:
+    """A ``fragment`` entry with the earlier track it names (``detail.after``, in its message too)
+    by its id after the edits; None when the edits deleted that track or joined the two."""
+    detail = entry["detail"]
+    old = detail["after"]
+    new = owner.get((old, entry["frame"] - detail["gap"]))  # where the earlier track was last seen
+    if new is None or new == entry["track"]:
+        return None
+    message = entry["message"].replace(f"after track {old} was", f"after track {new} was", 1)
+    return {**entry, "message": message, "detail": {**detail, "after": new}}
 
 
 class _Bad(Exception):
