@@ -228,3 +228,21 @@ def test_review_panel_wraps_and_the_frame_zooms(browser, out):  # noqa: F811
     css(browser, "#main")[0].click()
     browser.switch_to.active_element.send_keys("0")
     assert "scale(1)" in browser.execute_script(transform)
+
+
+def test_an_undo_takes_the_edits_that_needed_it_and_a_swap_fix_would_refuse_is_refused(browser, out):  # noqa: F811
+    url = (out / "viewer" / "index.html").resolve().as_uri()
+    split_and_merge(browser, url)  # split 1 at frame 8 (new track 8), merge 8 into 6
+    css(browser, "#pending-list .pending-item .undo-one")[0].click()  # the split: the merge needed its track
+    wait_for(browser, lambda d: not css(d, "#pending-list .pending-item"), "both edits to go")
+    assert css(browser, "#edit-error")[0].text == "undone with it, as it needed that edit: merge 8 into 6"
+
+    last = {tid: max(frames) for tid, frames in tracks(out).items()}
+    a, b = sorted(last, key=last.get)[:2]  # the two tracks that end first
+    t = max(last[a], last[b]) + 1
+    open_sequence(browser, f"{url}#seq={SEQ}&t={t}&track={a}")
+    pick_target(browser, b)
+    css(browser, "#btn-swap")[0].click()
+    assert f"neither track {a} nor track {b} has a frame from {t} on" in css(browser, "#edit-error")[0].text
+    assert not css(browser, "#pending-list .pending-item")
+    browser.get("about:blank")

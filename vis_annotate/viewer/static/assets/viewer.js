@@ -855,6 +855,8 @@ const VisViewer = (() => {
       case "swap": {
         if ((err = need(e.track) || need(e.with) || inRange(e.from))) return err;
         if (e.track === e.with) return `swaps track ${e.track} with itself`;
+        const later = (id) => framesOf(p, id).some((t) => t >= e.from);
+        if (!later(e.track) && !later(e.with)) return `neither track ${e.track} nor track ${e.with} has a frame from ${e.from} on`;
         for (const a of p.owner.values()) {
           for (let t = e.from; t < n; t++) {
             if (a[t] === e.track) a[t] = e.with;
@@ -991,18 +993,30 @@ const VisViewer = (() => {
     goTo(state.t);
   }
 
+  /* Undo one edit, and the later edits of its sequence that no longer apply without it (a merge of
+     the track a split made): left pending, `vis-annotate fix` would refuse the whole file. */
   function undo(index = state.edits.length - 1) {
     if (index < 0) return;
     const [removed] = state.edits.splice(index, 1);
-    showEditError(null);
-    for (const seq of Object.values(state.loaded)) if (seq.name === removed.sequence) rebuildPreview(seq);
+    const dropped = [];
+    for (const seq of Object.values(state.loaded)) {
+      if (seq.name !== removed.sequence) continue;
+      const p = basePreview(seq);
+      state.edits = state.edits.filter((e) => {
+        if (e.sequence !== seq.name || applyEdit(seq, p, e) === null) return true;
+        dropped.push(e);
+        return false;
+      });
+      rebuildPreview(seq);
+    }
+    showEditError(dropped.length ? dropped.map((e) => OPS_TEXT[e.op](e)).join("; ") : null, "undone with it, as it needed that edit");
     afterEdits(state.track);
   }
 
-  function showEditError(text) {
+  function showEditError(text, why = "not added") {
     const box = $("edit-error");
     box.hidden = !text;
-    box.textContent = text ? `not added: ${text}` : "";
+    box.textContent = text ? `${why}: ${text}` : "";
   }
 
   function renderEdits() {
