@@ -545,3 +545,10 @@ def test_cli_fix_and_check(out, tmp_path):
     result = CliRunner().invoke(main, ["fix", str(out), "--edits", str(path)])
     assert result.exit_code == 0 and "applied before" in result.output
 
+
+
+def test_frames_in_messages_are_runs():
+    from vis_annotate.fix.sequence import _frames_text
+
+    assert _frames_text([3]) == "frame 3"
+    assert _frames_text([4, 0, 1, 2, 3, 6, 7, 9]) == "frames 0-4, 6-7, 9"

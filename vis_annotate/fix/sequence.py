@@ -65,8 +65,15 @@ class _Track:
 
 
 def _frames_text(frames: Sequence[int]) -> str:
-    frames = sorted(frames)
-    return f"frame {frames[0]}" if len(frames) == 1 else f"frames {frames[0]}-{frames[-1]}"
+    """``frame 3``, ``frames 0-4``, ``frames 0-4, 6-16`` (runs of consecutive frames)."""
+    runs: list[list[int]] = []
+    for t in sorted(frames):
+        if runs and t == runs[-1][1] + 1:
+            runs[-1][1] = t
+        else:
+            runs.append([t, t])
+    text = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)
+    return f"frame {text}" if len(frames) == 1 else f"frames {text}"
 
 
 @dataclass
@@ -126,7 +133,7 @@ class SequenceTracks:
             self._frame(start)
         moved = {t: c for t, c in track.cells.items() if start is None or t >= start}
         if not moved:
-            raise _Bad(f"track {tid} has no frame from {start} on (its frames: {_frames_text(track.cells)})")
+            raise _Bad(f"track {tid} has no frame from {start} on (it is in {_frames_text(track.cells)})")
         return moved
 
     def _entries_at(self, cells: Mapping[int, Cell], kinds: set[str] | None = None) -> set[int]:
@@ -238,7 +245,7 @@ class SequenceTracks:
         tid, t = edit["track"], self._frame(edit["frame"])
         track = self._track(tid)
         if t not in track.cells:
-            raise _Bad(f"track {tid} has no mask in frame {t} (its frames: {_frames_text(track.cells)})")
+            raise _Bad(f"track {tid} has no mask in frame {t} (it is in {_frames_text(track.cells)})")
         self.settled |= self._entries_at({t: track.cells[t]})
         del track.cells[t]
         if not track.cells:

@@ -804,7 +804,9 @@ const VisViewer = (() => {
     return { owner, info: new Map(p.info), edited: new Set(p.edited) };
   }
 
-  const frameText = (frames) => (frames.length === 1 ? `frame ${frames[0]}` : `frames ${frames[0]}-${frames[frames.length - 1]}`);
+  // As fix's message: runs of consecutive frames, "frames 0-4, 6-16".
+  const frameText = (frames) =>
+    (frames.length === 1 ? "frame " : "frames ") + toRuns(frames).map(([a, b]) => (a === b ? `${a}` : `${a}-${b}`)).join(", ");
 
   function framesOf(p, id) {
     const out = new Set();
