@@ -503,7 +503,9 @@ def render(out, names, mp4, flow, occlusion, fps, dest, jobs) -> None:
     metavar="[PORT]",
     help="serve the viewer on http://127.0.0.1:PORT (PORT 8000 when left out; 0 picks a free one)",
 )
-@click.option("--max-width", type=int, default=832, show_default=True, help="shrink wider frames to this width")
+@click.option(
+    "--max-width", type=int, help="shrink wider frames to this width [default: as the viewer was written, else 832]"
+)
 @click.option("--jobs", type=int, default=1, show_default=True, help="sequences written in parallel")
 def view(out, port, max_width, jobs) -> None:
     """Write the browser viewer of a dataset to OUT/viewer/ (open index.html, or --serve it)."""

@@ -200,6 +200,11 @@ def test_wide_frames_shrink_but_masks_keep_source_coordinates(dataset, tmp_path)
     assert cv2.imread(str(frame)).shape == (48, 160, 3)
     xs = [x for instances in data["frames"] for _, polys in instances for p in polys for x in p[::2]]
     assert max(xs) > 160  # polygons stay in source pixels (the SVG's viewBox is the source frame)
+    # Written again without the option (as `fix` does after an edit): the width it was given stays.
+    write_viewer(copy)
+    assert read_js(copy / "viewer" / "seq" / "seq0000" / "data.js", "sequence")["size"] == [160, 48]
+    write_viewer(copy, max_width=W)
+    assert read_js(copy / "viewer" / "seq" / "seq0000" / "data.js", "sequence")["size"] == [W, H]
 
 
 def test_unchanged_sequences_are_reused(dataset, tmp_path):

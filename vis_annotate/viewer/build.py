@@ -42,7 +42,7 @@ from vis_annotate.fix.edits import tracks_digest
 from vis_annotate.flow.occlusion import non_occluded
 from vis_annotate.render import OCCLUDED_COLOR, class_name, flow_to_color, sequence_flow_scale
 from vis_annotate.viewer.data import mask_polygons, read_tracks_file, review_entries, track_summaries
-from vis_annotate.writers.atomic import write_bytes
+from vis_annotate.writers.atomic import write_bytes, write_json
 from vis_annotate.writers.instadm import write_image
 from vis_annotate.writers.mots import split_object_id
 
@@ -243,15 +243,45 @@ def _copy_static(viewer: Path) -> None:
     write_bytes(viewer / "assets" / "wheel.png", _wheel_png())
 
 
+#: The picture options the viewer was written with (``viewer/data/options.json``), and their defaults.
+_OPTIONS_FILE = "options.json"
+_DEFAULT_OPTIONS = {"max_width": 832, "jpeg_quality": 80}
+
+
+def _picture_options(viewer: Path, given: dict[str, int | None]) -> dict[str, int]:
+    """The options given; those not given as the viewer was last written (a later ``fix`` keeps a
+    ``view --max-width``), else the defaults."""
+    try:
+        kept = json.loads((viewer / "data" / _OPTIONS_FILE).read_text())
+    except (OSError, ValueError):
+        kept = {}
+    kept = kept if isinstance(kept, dict) else {}
+    options = {}
+    for key, default in _DEFAULT_OPTIONS.items():
+        if given.get(key) is not None:
+            options[key] = given[key]
+        elif isinstance(kept.get(key), int):
+            options[key] = kept[key]
+        else:
+            options[key] = default
+    return options
+
+
 def write_viewer(
-    root: str | Path, *, max_width: int = 832, jpeg_quality: int = 80, jobs: int = 1, progress: bool = False
+    root: str | Path,
+    *,
+    max_width: int | None = None,
+    jpeg_quality: int | None = None,
+    jobs: int = 1,
+    progress: bool = False,
 ) -> Path:
     """Write (or bring up to date) the browser viewer of a dataset in ``root/viewer``.
 
     Args:
         root: the dataset folder (``vis-annotate run``'s output).
-        max_width: frames wider than this are shrunk to it (the masks stay exact: polygons).
-        jpeg_quality: quality of the frame and flow JPEGs, 1..100.
+        max_width: frames wider than this are shrunk to it (the masks stay exact: polygons);
+            None: as the viewer was last written, else 832.
+        jpeg_quality: quality of the frame and flow JPEGs, 1..100; None: as last written, else 80.
         jobs: sequences written in parallel processes.
         progress: show progress bars.
 
@@ -263,6 +293,9 @@ def write_viewer(
             manifest, review list or tracks file; the message names the file.
     """
     root = Path(root)
+    viewer = root / VIEWER_DIR
+    pictures = _picture_options(viewer, {"max_width": max_width, "jpeg_quality": jpeg_quality})
+    max_width, jpeg_quality = pictures["max_width"], pictures["jpeg_quality"]
     if max_width < 16:
         raise ValueError(f"max_width must be at least 16 pixels, got {max_width}")
     if not 1 <= jpeg_quality <= 100:
@@ -270,8 +303,7 @@ def write_viewer(
     manifest = read_manifest(root)
     names = dataset_sequences(root, manifest)
     config = (manifest or {}).get("config") or {}
-    options = {"max_width": max_width, "jpeg_quality": jpeg_quality, "occlusion": config.get("occlusion", "instadm")}
-    viewer = root / VIEWER_DIR
+    options = pictures | {"occlusion": config.get("occlusion", "instadm")}
     dirs = {name: _dir_name(name) for name in names}
     if len(set(dirs.values())) != len(dirs):
         raise ValueError(f"{root}: two sequences map to the same viewer folder: {sorted(dirs)}")
@@ -307,4 +339,5 @@ def write_viewer(
     }
     _copy_static(viewer)
     _write_js(viewer / "data" / "index.js", "dataset", index)
+    write_json(viewer / "data" / _OPTIONS_FILE, pictures)
     return viewer / "index.html"
