@@ -328,11 +328,15 @@ def _annotate_in_workers(
         # joblib kills the workers of an aborted run outright: their locks go once they are gone.
         locks = {p.name: state_dir(cfg.output, p.name) / SEQUENCE_LOCK for p in todo}
         locked = {name for name, path in locks.items() if path.is_file()}
-        deadline = time.monotonic() + 1.0
+        deadline = time.monotonic() + 5.0  # the workers' exit, on a loaded machine
         while not all([clear_stale(path) for path in locks.values()]) and time.monotonic() < deadline:
             time.sleep(0.05)
+        freed = sorted(n for n in locked if not locks[n].is_file())
+        for name in freed:  # what the killed writers left half written goes too
+            with contextlib.suppress(LockedError, OSError), acquire(locks[name]):
+                _remove_leftovers(cfg.output, name)
         if _worker_died(e):
-            _record_crash(cfg, sorted(n for n in locked if not locks[n].is_file()), e)
+            _record_crash(cfg, freed, e)
         raise
 
 
