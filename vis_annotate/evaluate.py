@@ -94,7 +94,7 @@ def _score(trackeval: Any, dataset_cls: Any, dataset_config: dict[str, Any], met
             res, _ = trackeval.Evaluator(_eval_config()).evaluate([dataset], metrics)
     except trackeval.utils.TrackEvalException as err:
         raise ValueError(f"TrackEval could not score {what}: {err}") from None
-    except (KeyError, TypeError, IndexError) as err:
+    except (KeyError, TypeError, IndexError, AssertionError) as err:  # its asserts check the input too
         raise ValueError(f"TrackEval could not score {what}: malformed input ({err!r})") from err
     return res[dataset.get_name()][_TRACKER]["COMBINED_SEQ"]
 
@@ -102,12 +102,14 @@ def _score(trackeval: Any, dataset_cls: Any, dataset_config: dict[str, Any], met
 # --------------------------------------------------------------------------- KITTI-MOTS
 
 
-def _max_frame(path: Path) -> int:
-    """Largest frame index in a KITTI-MOTS file (-1 when empty); malformed lines raise ValueError."""
-    frames = [obj.frame for obj in read_mots(path)]
+def _frames_and_sizes(path: Path) -> tuple[int, set[tuple[int, int]]]:
+    """Largest frame index in a KITTI-MOTS file (-1 when empty) and the mask sizes ``(H, W)`` it
+    holds; malformed lines raise ValueError."""
+    objects = read_mots(path)
+    frames = [obj.frame for obj in objects]
     if frames and min(frames) < 0:
         raise ValueError(f"{path}: negative frame index {min(frames)}")
-    return max(frames, default=-1)
+    return max(frames, default=-1), {(obj.height, obj.width) for obj in objects}
 
 
 def _manifest_lengths(results_dir: Path) -> dict[str, int]:
@@ -133,7 +135,16 @@ def _sequence_lengths(
     """Frame count per GT sequence: ``given`` where it has one, else max frame index + 1 (at least 1)."""
     lengths = {}
     for seq, gt in gt_files.items():
-        last = max(_max_frame(gt), _max_frame(result_files[seq]) if seq in result_files else -1)
+        last, sizes = _frames_and_sizes(gt)
+        if seq in result_files:
+            last_result, result_sizes = _frames_and_sizes(result_files[seq])
+            if sizes and result_sizes - sizes:
+                theirs, ours = (", ".join(f"{h}x{w}" for h, w in sorted(x)) for x in (result_sizes - sizes, sizes))
+                raise ValueError(
+                    f"{result_files[seq]}: masks of {theirs}, but the ground truth {gt} is {ours} "
+                    "(write the results at the ground truth's size)"
+                )
+            last = max(last, last_result)
         if seq in given:
             n = int(given[seq])
             if last >= n:

@@ -9,6 +9,7 @@ import sys
 import cv2
 import numpy as np
 import pytest
+from pycocotools import mask as mask_utils
 
 from vis_annotate.evaluate import evaluate_mots, evaluate_ytvis, format_scores
 from vis_annotate.instances import TrackedInstances
@@ -130,6 +131,32 @@ class TestEvaluateMots:
             evaluate_mots(tmp_path / "empty", results)
         with pytest.raises(ValueError, match="classes"):
             evaluate_mots(gt, results, classes=["bus"])
+
+    @pytest.mark.parametrize(
+        ("line", "message"),
+        [
+            ("0 1001 1 32 48 zzzz", r"s\.txt:1: the mask is not an RLE of 32x48"),  # pycocotools looped on it
+            ("0 1001 1 32 48 0", r"s\.txt:1: the mask is not an RLE of 32x48 \(RLE runs add up to 0 pixels"),
+        ],
+    )
+    def test_a_mask_that_is_no_rle_of_its_size_names_the_line(self, tmp_path, line, message):
+        gt, results = tmp_path / "gt", tmp_path / "res"
+        write_mots(gt / "s.txt", [frame((1, CAR, 5))])
+        results.mkdir()
+        (results / "s.txt").write_text(line + "\n")
+        with pytest.raises(ValueError, match=message):
+            evaluate_mots(gt, results)
+
+    def test_results_at_another_size_than_the_ground_truth_are_named(self, tmp_path):
+        gt, results = tmp_path / "gt", tmp_path / "res"
+        write_mots(gt / "s.txt", [frame((1, CAR, 5))])
+        big = np.zeros((64, 96), np.uint8)
+        big[:10, :10] = 1
+        counts = mask_utils.encode(np.asfortranarray(big))["counts"].decode()
+        results.mkdir()
+        (results / "s.txt").write_text(f"0 1001 1 64 96 {counts}\n")
+        with pytest.raises(ValueError, match=r"s\.txt: masks of 64x96, but the ground truth .*s\.txt is 32x48"):
+            evaluate_mots(gt, results)
 
     def test_overlapping_masks_are_rejected(self, tmp_path):
         gt, results = tmp_path / "gt", tmp_path / "res"

@@ -124,7 +124,8 @@ def read_mots(path: str | Path) -> list[MotsObject]:
     """Parse a KITTI-MOTS txt file.
 
     Raises:
-        ValueError: a line does not have the six fields of the format (names file and line).
+        ValueError: a line does not have the six fields of the format, or its mask is not an RLE of
+            its size (names file and line).
     """
     objects = []
     with open(path) as f:
@@ -138,5 +139,9 @@ def read_mots(path: str | Path) -> list[MotsObject]:
                 t, oid, cls, h, w = (int(x) for x in fields[:5])
             except ValueError:
                 raise ValueError(f"{path}:{lineno}: the first five fields must be integers") from None
+            try:  # pycocotools takes a bad string without a word (and can loop forever on it)
+                rle.runs({"size": [h, w], "counts": fields[5]})
+            except ValueError as e:
+                raise ValueError(f"{path}:{lineno}: the mask is not an RLE of {h}x{w} ({e})") from None
             objects.append(MotsObject(t, oid, cls, h, w, fields[5]))
     return objects
