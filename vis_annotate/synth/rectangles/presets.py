@@ -24,8 +24,9 @@ crowded    8-12 objects at start, 0.3 new/f, 4          as noisy
 ========== ============================================ ===============================================
 
 All presets: cars 30-90 px tall with aspect 1.8-2.6 (60-200 px wide), pedestrians 30-80 px tall with
-aspect 0.22-0.35 (8-20 px wide), 40% pedestrians, 15% of cars parked (they move with the
-background only), random acceleration 0.15 px/f^2, scale change -0.4%..+0.8% per frame, bottom
+aspect 0.22-0.35 (8-20 px wide), 40% pedestrians, 15% of cars parked (no speed of their own in
+the world; like every object they still drift by the random acceleration and change scale, a few
+px over a sequence), random acceleration 0.15 px/f^2, scale change -0.4%..+0.8% per frame, bottom
 edges in the lower 55% of the frame, sensor noise 2 grey levels, ground truth from 10 px,
 detections from 25 px and 15% visible.
 """
@@ -66,7 +67,9 @@ class SynthConfig:
             at a random frame in the middle half of the sequence; in half of them a pedestrian
             is hidden behind a car for about 2-8 frames (longer where ``car_speed`` caps it).
         person_fraction: share of pedestrians among the objects (the rest are cars).
-        parked_fraction: share of cars that stand still in the world.
+        parked_fraction: share of cars with no speed of their own in the world (the random
+            acceleration and the scale change still apply: these 2D scenes are not rigid; the
+            3D *driving* presets' standing cars are).
         car_height, car_aspect, car_width: car box height, width / height, and the width clip.
         person_height, person_aspect, person_width: the same for pedestrians.
         car_speed, person_speed: speed in the world (on top of the pan), px/frame.
