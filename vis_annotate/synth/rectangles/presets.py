@@ -25,8 +25,8 @@ crowded    8-12 objects at start, 0.3 new/f, 4          as noisy
 
 All presets: cars 30-90 px tall with aspect 1.8-2.6 (60-200 px wide), pedestrians 30-80 px tall with
 aspect 0.22-0.35 (8-20 px wide), 40% pedestrians, 15% of cars parked (no speed of their own in
-the world; like every object they still drift by the random acceleration and change scale, a few
-px over a sequence), random acceleration 0.15 px/f^2, scale change -0.4%..+0.8% per frame, bottom
+the world; like every object they still drift by the random acceleration and change scale, up to
+some 20 px over 40 frames), random acceleration 0.15 px/f^2, scale change -0.4%..+0.8% per frame, bottom
 edges in the lower 55% of the frame, sensor noise 2 grey levels, ground truth from 10 px,
 detections from 25 px and 15% visible.
 """
