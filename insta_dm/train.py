@@ -333,6 +333,9 @@ def _train(
 
     state, last = _resume_state(cfg, run)
     dataset = _train_split(cfg)
+    val = _val_dataset(cfg, say)
+    val_depth = _val_ground_truth(cfg, val, say)  # a bad --val-depth before anything is written
+    val_crop = _val_crop(cfg)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     if state is None:
@@ -361,9 +364,6 @@ def _train(
     if world.main:
         with output_errors(run):
             (run / "config.json").write_text(json.dumps(_record(cfg, world, amp, init), indent=2) + "\n")
-    val = _val_dataset(cfg, say)
-    val_depth = _val_ground_truth(cfg, val, say)
-    val_crop = _val_crop(cfg)
     total = cfg.epochs * cfg.epoch_size
     say(_start_report(cfg, world, amp, dataset, val, val_depth, step, last))
     _warn_about_data(cfg, dataset, val, say)

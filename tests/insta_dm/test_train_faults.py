@@ -210,6 +210,11 @@ def test_lr_inf_and_other_out_of_range_options_are_refused_before_anything_is_wr
         assert result.exit_code == 2, (option, value, result.output)
         assert message in _one_line(result), (option, result.output)
         assert not run_dir.exists()
+    run_dir = tmp_path / "run"
+    args = _train_args(small_vis_dataset, run_dir, "--val-batches", "1", "--val-depth", str(tmp_path / "nothere"))
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 2 and "--val-depth" in _one_line(result) and "no such folder" in _one_line(result)
+    assert not run_dir.exists()  # no config.json, no tensorboard/
 
 
 def _live_process():
