@@ -56,14 +56,15 @@ def list_checkpoints(run: str | Path) -> list[tuple[int, Path]]:
 
 
 def resolve_checkpoint(path: str | Path) -> Path:
-    """``path`` itself, or for a run folder its newest checkpoint.
+    """``path`` itself, or for a run folder (or its ``checkpoints/``) its newest checkpoint.
 
     Raises:
         FileNotFoundError: no such file, or a run folder without checkpoints.
     """
     path = Path(path)
     if path.is_dir():
-        found = list_checkpoints(path)
+        # RUN, or RUN/checkpoints itself
+        found = list_checkpoints(path) or (list_checkpoints(path.parent) if path.name == "checkpoints" else [])
         if not found:
             raise FileNotFoundError(
                 f"{path}: a folder without checkpoints/step_*.pt (expected a run folder or a .pt file)"
@@ -156,9 +157,9 @@ def _unreadable(e: Exception) -> str:
     (and suggests weights_only=False, which would run the file's pickled code)."""
     import pickle
 
-    if isinstance(e, pickle.UnpicklingError):
-        if "Unsupported global" in str(e) or "weights_only" in str(e):
-            return "it pickles objects other than tensors; expected RUN/checkpoints/step_*.pt of insta-dm train"
-        return "not a file torch.save wrote"
-    lines = str(e).strip().splitlines()
-    return f"{type(e).__name__}: {lines[0] if lines else 'no message'}"
+    expected = "expected RUN/checkpoints/step_*.pt of insta-dm train"
+    if isinstance(e, pickle.UnpicklingError) and "Unsupported global" in str(e):
+        return f"it pickles objects other than tensors; {expected}"
+    if isinstance(e, RuntimeError) and "zip archive" in str(e):  # torch's own format, cut short or damaged
+        return f"a damaged torch file ({str(e).strip().splitlines()[0]})"
+    return f"not a file torch.save wrote; {expected}"

@@ -26,12 +26,32 @@ def test_a_pickled_module_is_one_line_naming_the_file(tmp_path):
     assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, result.output
 
 
-def test_bytes_that_are_no_pickle(tmp_path):
+@pytest.mark.parametrize("text", ["not a checkpoint\n", '{"step": 1, "loss": 0.5}\n', "hi there\n"])
+def test_bytes_that_are_no_pickle(tmp_path, text):
     path = tmp_path / "notes.pt"
-    path.write_text("not a checkpoint\n")
+    path.write_text(text)
     with pytest.raises(ValueError) as e:
         load_checkpoint(path)
     assert "\n" not in str(e.value) and str(path) in str(e.value)
+    assert str(e.value).endswith("(not a file torch.save wrote; expected RUN/checkpoints/step_*.pt of insta-dm train)")
+
+
+def test_a_checkpoint_cut_short_is_named_damaged(tmp_path):
+    path = tmp_path / "step_00000001.pt"
+    torch.save({"format": 1, "model": {"w": torch.zeros(1000)}}, path)
+    path.write_bytes(path.read_bytes()[:2000])
+    with pytest.raises(ValueError, match=r"step_00000001\.pt: not an insta-dm checkpoint \(a damaged torch file"):
+        load_checkpoint(path)
+
+
+def test_the_checkpoints_folder_names_its_run(tmp_path):
+    from insta_dm.checkpoint import resolve_checkpoint
+
+    folder = tmp_path / "run" / "checkpoints"
+    folder.mkdir(parents=True)
+    for step in (10, 20):
+        (folder / f"step_{step:08d}.pt").write_bytes(b"")
+    assert resolve_checkpoint(folder) == resolve_checkpoint(tmp_path / "run") == folder / "step_00000020.pt"
 
 
 def test_predict_on_frames_without_a_camera_says_it_guessed(small_checkpoint, tmp_path, monkeypatch, caplog):
