@@ -196,7 +196,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sequences", type=int, default=4)
     p.add_argument("--frames", type=int, default=40)
-    p.add_argument("--presets", nargs="+", default=["medium", "fast"])
+    p.add_argument("--presets", nargs="+", default=["medium", "fast"], choices=["ultrafast", "fast", "medium"])
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     p.add_argument("--rounds", type=int, default=1, help="measurements per version, alternating versions")
     p.add_argument("--baseline", type=Path, action="append", default=[], help="checkout of another version")

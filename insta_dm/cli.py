@@ -160,7 +160,10 @@ def evaluate() -> None:
     help="instance masks by the same names (.png id maps, .npy), or a vis-annotate dataset",
 )
 @click.option(
-    "--median-scaling/--no-median-scaling", default=True, help="per-image median scaling (off for metric models)"
+    "--median-scaling/--no-median-scaling",
+    default=True,
+    show_default=True,
+    help="per-image median scaling (off for metric models)",
 )
 @click.option(
     "--crop", type=click.Choice(["garg", "none"]), help="evaluation crop [garg with --kitti-raw, none otherwise]"

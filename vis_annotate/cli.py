@@ -6,13 +6,14 @@ Heavy imports (torch, the runner's stages) happen inside the commands, so ``--he
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -39,6 +40,7 @@ _EXAMPLES = [
     "vis-annotate render out --seq seq0000 --flow --occlusion",
     "vis-annotate view out --serve",
     "vis-annotate fix out --edits out/edits/20261218-154500.json",
+    "vis-annotate presets",
 ]
 
 
@@ -96,9 +98,36 @@ def _stage_options(fields: list[dataclasses.Field]) -> list:
             kind = click.Path(dir_okay=False)
         else:
             kind = type(field.default)
-        shown = "[preset] " if meta["each_preset"] else "" if field.default is None else f"[preset: {field.default}] "
+        if meta["each_preset"]:
+            shown = f"[preset: {_by_preset(field.name, field.default)}] "
+        else:
+            shown = "" if field.default is None else f"[preset: {field.default}] "
         options.append(click.option("--" + field.name.replace("_", "-"), type=kind, help=shown + meta["help"]))
     return options
+
+
+#: Where a preset file sets the run options whose help shows each preset's value.
+_PRESET_KEYS = {
+    "segmenter": ("segment", "method"), "flow": ("flow", "method"), "height": ("source", "height"),
+    "width": ("source", "width"),
+}  # fmt: skip
+
+
+@functools.cache
+def _by_preset(name: str, default: Any) -> str:
+    """What the shipped presets set ``name`` to, for a help text: ``kitti, video maskrcnn; folder
+    coco-json`` (None: the frames' own size). Read from the files themselves: importing
+    vis_annotate.config here would triple the time ``--help`` takes."""
+    import tomllib
+    from importlib import resources
+
+    section, key = _PRESET_KEYS[name]
+    groups: dict[str, list[str]] = {}
+    for entry in sorted(resources.files("vis_annotate.pipelines").iterdir(), key=lambda e: e.name):
+        if entry.name.endswith(".toml"):
+            value = tomllib.loads(entry.read_text()).get(section, {}).get(key, default)
+            groups.setdefault("the frames' size" if value is None else str(value), []).append(entry.name[:-5])
+    return "; ".join(f"{', '.join(presets)} {value}" for value, presets in groups.items())
 
 
 def _run_options(f):
@@ -112,8 +141,12 @@ def _run_options(f):
         ),
         click.option("--output", required=True, type=click.Path(file_okay=False), help="output dataset folder"),
         *_stage_options(segment_fields()),
-        click.option("--height", type=int, help="resize frames to this height (with --width); intrinsics follow"),
-        click.option("--width", type=int, help="resize frames to this width (with --height)"),
+        click.option(
+            "--height",
+            type=int,
+            help=f"[preset: {_by_preset('height', None)}] resize frames to this height (with --width); intrinsics follow",
+        ),
+        click.option("--width", type=int, help=f"[preset: {_by_preset('width', None)}] resize frames to this width"),
         click.option(
             "--crop-bottom",
             type=float,
@@ -389,9 +422,9 @@ def synth(out, preset, sequences, frames, height, width, seed, overwrite) -> Non
 @main.command(epilog=_examples("demo"))
 @click.option("--out", default="demo", show_default=True, type=click.Path(file_okay=False), help="working folder")
 @click.option("--preset", default="noisy", show_default=True, help="synthetic scene preset")
-@click.option("--sequences", type=int, default=3, show_default=True)
-@click.option("--frames", type=int, default=40, show_default=True)
-@click.option("--jobs", type=int, default=1, show_default=True)
+@click.option("--sequences", type=int, default=3, show_default=True, help="synthetic sequences to make")
+@click.option("--frames", type=int, default=40, show_default=True, help="frames per sequence")
+@click.option("--jobs", type=int, default=1, show_default=True, help="sequences annotated in parallel processes")
 @click.option(
     "--overwrite", is_flag=True, help="replace OUT/synth and OUT/dataset made by another command or other options"
 )
@@ -566,7 +599,7 @@ def fix(out, edits_path, check) -> None:
         click.echo("nothing to change")
 
 
-@main.command()
+@main.command(epilog=_examples("presets"))
 def presets() -> None:
     """List the dataset presets of pipelines/."""
     from vis_annotate.config import describe_preset, preset_names
