@@ -94,6 +94,20 @@ def distribute(model: nn.Module, world: World) -> nn.Module:
     return DistributedDataParallel(model, device_ids=ids, find_unused_parameters=True)
 
 
+def ranks_with(flag: bool, world: World) -> list[int]:
+    """The processes for which ``flag`` is true; ``[0]`` or ``[]`` in one process. Collective:
+    every process calls it at the same point (so that a stop one of them decides, a NaN loss say,
+    stops them all, instead of leaving the others waiting in the next all-reduce)."""
+    if world.size == 1:
+        return [0] if flag else []
+    import torch.distributed as dist
+
+    flags = torch.zeros(world.size, dtype=torch.int32, device=world.device)
+    flags[world.rank] = int(flag)
+    dist.all_reduce(flags)
+    return [rank for rank, value in enumerate(flags.tolist()) if value]
+
+
 def gather(obj: Any, world: World) -> list[Any]:
     """Every process's ``obj`` (pickled), in rank order; ``[obj]`` in one process."""
     if world.size == 1:

@@ -52,7 +52,7 @@ from insta_dm.checkpoint import (
     sweep_temporaries,
 )
 from insta_dm.config import TrainConfig, build_model, resolve_init
-from insta_dm.distributed import World, deterministic_kernels, distribute, gather, setup_world
+from insta_dm.distributed import World, deterministic_kernels, distribute, gather, ranks_with, setup_world
 from insta_dm.epochs import EpochDraws, epoch_samples, make_loader
 from insta_dm.metrics import Crop
 from insta_dm.model import TERMS, InstaDM
@@ -119,20 +119,29 @@ def _optimizer(model: InstaDM, cfg: TrainConfig) -> torch.optim.Adam:
     return torch.optim.Adam(groups, betas=(0.9, 0.999))
 
 
-def _check_finite(step: int, loss: torch.Tensor, terms: dict[str, torch.Tensor], last: Path | None) -> None:
+def _check_finite(
+    step: int, loss: torch.Tensor, terms: dict[str, torch.Tensor], last: Path | None, world: World
+) -> None:
+    """NonFiniteLoss in every process when any process's loss or a term is NaN or inf."""
     values = torch.stack([loss.detach(), *(terms[name] for name in TERMS)])
-    if bool(torch.isfinite(values).all()):
+    finite = bool(torch.isfinite(values).all())
+    others = ranks_with(not finite, world)
+    if not others:
         return
+    kept = f"the last good checkpoint is {last}" if last else "no checkpoint was written yet"
+    if finite:
+        where = ", ".join(str(r) for r in others)
+        raise NonFiniteLoss(f"step {step}: non-finite loss in process {where}; training stopped, {kept}")
     names = ("loss", *TERMS)
     bad = [f"{n} = {float(v)}" for n, v in zip(names, values.tolist()) if not math.isfinite(v)]
-    kept = f"the last good checkpoint is {last}" if last else "no checkpoint was written yet"
     raise NonFiniteLoss(f"step {step}: non-finite loss ({', '.join(bad)}); training stopped, {kept}")
 
 
-def _check_counted(step: int, terms: dict[str, torch.Tensor], empty: int, last: Path | None) -> int:
-    """The count of steps in a row whose loss counted no pixel, with this one; NonFiniteLoss at
-    :data:`EMPTY_STEPS`."""
-    empty = empty + 1 if float(terms["valid_fraction"]) == 0 else 0
+def _check_counted(step: int, terms: dict[str, torch.Tensor], empty: int, last: Path | None, world: World) -> int:
+    """The count of steps in a row whose loss counted no pixel in any process, with this one;
+    NonFiniteLoss (in every process alike) at :data:`EMPTY_STEPS`."""
+    counted = ranks_with(float(terms["valid_fraction"]) > 0, world)
+    empty = empty + 1 if not counted else 0
     if empty < EMPTY_STEPS:
         return empty
     kept = f"the last good checkpoint is {last}" if last else "no checkpoint was written yet"
@@ -405,8 +414,8 @@ def _train(
                     batch = _to_device(batch, world.device)
                     trained.train()
                     out = trained(batch, autocast=amp)
-                    _check_finite(step + 1, out.loss, out.terms, last)
-                    empty = _check_counted(step + 1, out.terms, empty, last)
+                    _check_finite(step + 1, out.loss, out.terms, last, world)
+                    empty = _check_counted(step + 1, out.terms, empty, last, world)
                     optimizer.zero_grad(set_to_none=True)
                     scaler.scale(out.loss).backward()
                     scaler.step(optimizer)

@@ -211,6 +211,46 @@ def test_one_ddp_step_with_two_cpu_processes(dataset, tmp_path):
     assert config["world_size"] == 2
 
 
+#: Process 1's loss is NaN at its second step (a sitecustomize on the workers' PYTHONPATH).
+_NAN_ON_RANK_1 = """
+import os
+if os.environ.get("RANK") == "1":
+    import math
+    import insta_dm.model as model
+
+    forward, calls = model.InstaDM.forward, [0]
+
+    def nan_at_step_2(self, batch, **kw):
+        out = forward(self, batch, **kw)
+        calls[0] += 1
+        if calls[0] == 2:
+            out.loss = out.loss * math.nan
+        return out
+
+    model.InstaDM.forward = nan_at_step_2
+"""
+
+
+@pytest.mark.slow
+def test_a_nan_loss_in_one_ddp_process_stops_every_process_with_the_same_line(dataset, tmp_path):
+    """Not rank 0 stuck in the next all-reduce (a gloo connection error here; with NCCL, a hang
+    until its watchdog's timeout)."""
+    (tmp_path / "site").mkdir()
+    (tmp_path / "site" / "sitecustomize.py").write_text(_NAN_ON_RANK_1)
+    run_dir = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", str(_free_port())]
+    cmd += ["-m", "insta_dm.cli", "train", "--data", str(dataset), "--output", str(run_dir), "--epochs", "1"]
+    cmd += ["--epoch-size", "3", "--batch-size", "1", "--height", str(H), "--width", str(W), "--workers", "0"]
+    cmd += ["--log-every", "1", "--val-batches", "0", "--device", "cpu"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(tmp_path / "site")}
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert result.returncode != 0
+    assert "step 2: non-finite loss in process 1; training stopped" in result.stdout + result.stderr, result.stderr[-3000:]
+    assert "step 2: non-finite loss (loss = nan" in result.stdout + result.stderr
+    assert "gloo" not in result.stderr.lower() and "Connection" not in result.stderr, result.stderr[-3000:]
+    assert [r["step"] for r in _rows(run_dir)] == [1]
+
+
 def test_tensorboard_gets_every_term_and_the_sample_images(dataset, tmp_path):
     accumulator = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")
     run_dir = tmp_path / "run"
