@@ -189,11 +189,21 @@ def test_tracks_json_lists_what_the_files_hold(dataset):
             assert track["frames"] == sorted(track["frames"])
 
 
-def test_an_unreadable_flow_cache_is_computed_again(synth, dataset, tmp_path, caplog):
+@pytest.mark.parametrize("damage", ["not a flow", "NaN", "another size"])
+def test_an_unreadable_flow_cache_is_computed_again(synth, dataset, tmp_path, caplog, damage):
+    from vis_annotate.writers.instadm import read_flow, write_flow
+
     out = tmp_path / "out"
     shutil.copytree(dataset, out)
     broken = out / "flow_f" / "seq0002" / "000003.flo"
-    broken.write_bytes(b"PIEH not a flow")
+    if damage == "not a flow":
+        broken.write_bytes(b"PIEH not a flow")
+    elif damage == "NaN":  # a NaN velocity failed the sequence on every run (the cache was trusted)
+        flow = read_flow(broken)
+        flow[5:9, 5:9] = np.nan
+        write_flow(broken, flow)
+    else:  # a flow of 32x48 frames was used beside frames of another size
+        write_flow(broken, np.zeros((32, 48, 2), np.float32))
     with caplog.at_level(logging.WARNING, logger="vis_annotate"):
         summary = run(config(synth, out, tau=0.6), progress=False)
     assert len(summary.done) == 3 and summary.failed == []

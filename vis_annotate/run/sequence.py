@@ -78,12 +78,19 @@ class _FlowCache:
         if not self.usable:
             marker.unlink(missing_ok=True)  # the flows on disk are about to change
 
-    def read(self, f_path: Path, b_path: Path) -> tuple[np.ndarray, np.ndarray] | None:
-        """The cached forward and backward flow, or None (from the first unreadable file on)."""
+    def read(self, f_path: Path, b_path: Path, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray] | None:
+        """The cached forward and backward flow of frames of ``shape`` ``(H, W)``, or None (from
+        the first file that is unreadable, of another size or not finite on)."""
         if not self.usable:
             return None
         try:
-            return read_flow(f_path), read_flow(b_path)
+            flows = read_flow(f_path), read_flow(b_path)
+            for path, flow in zip((f_path, b_path), flows):
+                if flow.shape[:2] != tuple(shape):
+                    raise ValueError(f"{path}: {flow.shape[1]}x{flow.shape[0]}, the frames {shape[1]}x{shape[0]}")
+                if not np.isfinite(flow).all():
+                    raise ValueError(f"{path}: holds NaN or inf")
+            return flows
         except ValueError as e:
             log.warning("%s: cached flow unreadable (%s): computing the flows again", f_path.parent.name, e)
             self.marker.unlink(missing_ok=True)
@@ -156,7 +163,9 @@ class _Annotation:
     def _pairs(self, ts: list[int], firsts: list[np.ndarray], seconds: list[np.ndarray]) -> list[PairFlows]:
         """The flows of the pairs (t - 1, t) for each t of ``ts``: read back from the cache, the rest
         computed in one batch."""
-        cached = [self.timed("flow", self.cache.read, *self._flow_paths(t - 1)) for t in ts]
+        cached = [
+            self.timed("flow", self.cache.read, *self._flow_paths(t - 1), first.shape[:2]) for t, first in zip(ts, firsts)
+        ]
         todo = [i for i, flows in enumerate(cached) if flows is None]
         computed = {}
         if todo:
