@@ -224,6 +224,24 @@ def test_duplicate_detections_are_suppressed():
     assert all(int(f.category_ids[0]) == CAR for f in tracked)
 
 
+def test_which_of_two_near_duplicates_of_one_score_goes_does_not_depend_on_their_order():
+    """An imported file without scores gives every detection 1.0: the one kept was the file's first."""
+    scene = Scene(frames=5, boxes=[Box(CAR, x=10, y=10, w=30, h=20, vx=2)])
+    kept = []
+    for flip in (False, True):
+        dets = []
+        for t in range(5):
+            car = scene.detections(t).masks
+            truck = np.roll(car, 1, axis=1)  # a row lower: IoU 0.95, the same area
+            masks, cats = np.concatenate([car, truck]), np.array([CAR, 8])
+            if flip:
+                masks, cats = masks[::-1], cats[::-1]
+            dets.append(Detections(masks, cats, np.ones(2, np.float32)))
+        tracked = track_sequence(dets, [scene.flows(t) for t in range(4)])
+        kept.append([(int(f.category_ids[0]), int(np.flatnonzero(f.masks[0].any(1))[0])) for f in tracked])
+    assert kept[0] == kept[1]
+
+
 def test_isolated_false_detection_is_dropped():
     scene = Scene(frames=8, boxes=[Box(CAR, x=10, y=10, w=30, h=20, vx=2)])
     dets = [scene.detections(t) for t in range(8)]

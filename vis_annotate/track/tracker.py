@@ -70,8 +70,9 @@ _REID_MIN_AREA = 30
 # 0.4), and the review list's short_track counting a track's frames from its first observation to
 # its last (not the extension frames); 7: the assignment maximises the total score, no longer the
 # number of pairs first, and the pairs below tau compete in it at half their score
-# (leftover_weight 0.5), no longer in a second round.
-CODE_VERSION = 7
+# (leftover_weight 0.5), no longer in a second round; 8: near-duplicate detections of one score
+# (an imported file without scores) are suppressed in their canonical order, not in the file's.
+CODE_VERSION = 8
 
 
 @dataclass(frozen=True)
@@ -294,10 +295,12 @@ class MaskTracker:
         known = np.array([int(c) in self.class_map for c in detections.category_ids], dtype=bool)
         cats, scores = detections.category_ids[known], detections.scores[known]
         masks = [BoxedMask.of(detections.masks[i]) for i in np.flatnonzero(known)]  # no [N, H, W] copy
-        keep = suppress_duplicates(masks, scores, self.config.duplicate_iou)
-        masks, cats, scores = [masks[i] for i in keep], cats[keep], scores[keep]
+        # In canonical order first: which of two near-duplicates of one score goes must not depend
+        # on the order the detections came in.
         order = canonical_order(masks, cats, scores)
-        masks, cats, scores = remove_overlaps([masks[i] for i in order], scores[order]), cats[order], scores[order]
+        masks, cats, scores = [masks[i] for i in order], cats[order], scores[order]
+        keep = suppress_duplicates(masks, scores, self.config.duplicate_iou)  # sorted: the order stays
+        masks, cats, scores = remove_overlaps([masks[i] for i in keep], scores[keep]), cats[keep], scores[keep]
         nonempty = np.array([m.box is not None for m in masks], dtype=bool)
         return _FrameDetections([m for m, k in zip(masks, nonempty) if k], cats[nonempty], scores[nonempty])
 
