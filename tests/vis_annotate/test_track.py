@@ -242,6 +242,23 @@ def test_which_of_two_near_duplicates_of_one_score_goes_does_not_depend_on_their
     assert kept[0] == kept[1]
 
 
+@pytest.mark.parametrize(("share", "tracks"), [(None, 1), (0.0, 2)])
+def test_a_detection_a_higher_scored_mask_covers_is_dropped_not_tracked_as_a_sliver(share, tracks):
+    """A person before a car whose higher-scored mask takes most of the person's pixels: its sliver
+    (its legs, a sixth of it) is not a track of its own unless min_kept_share is 0."""
+    scene = Scene(frames=6, boxes=[Box(CAR, x=10, y=10, w=40, h=20, vx=2)])
+    dets = []
+    for t in range(6):
+        car = scene.detections(t).masks[0]
+        person = np.zeros_like(car)
+        person[10:34, 20 + 2 * t : 30 + 2 * t] = True  # rows 10..29 inside the car, 30..33 below it
+        dets.append(Detections(np.stack([car, person]), np.array([CAR, PERSON]), np.array([0.95, 0.8], np.float32)))
+    config = TrackerConfig() if share is None else TrackerConfig(min_kept_share=share)
+    tracked = track_sequence(dets, [scene.flows(t) for t in range(5)], config)
+    assert all(len(f) == tracks for f in tracked)
+    assert all(int(f.category_ids[0]) == CAR and f.masks[0].sum() == 800 for f in tracked)  # the car whole
+
+
 def test_isolated_false_detection_is_dropped():
     scene = Scene(frames=8, boxes=[Box(CAR, x=10, y=10, w=30, h=20, vx=2)])
     dets = [scene.detections(t) for t in range(8)]

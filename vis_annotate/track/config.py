@@ -45,6 +45,12 @@ class TrackerConfig:
         fill_gaps: write interpolated masks in the frames a re-linked track was lost.
         duplicate_iou: detections overlapping a higher-scored one by more than this IoU are
             duplicates (a segmenter's car and truck masks of one object) and removed.
+        min_kept_share: where detections overlap, a contested pixel goes to the higher-scored one;
+            a detection left with less than this share of its own pixels is dropped, not tracked
+            as the sliver around the other (a person before a car whose higher-scored mask
+            covers it), as Detectron2's panoptic merge drops them. 0.3, not Detectron2's 0.5: at
+            0.5 small cars beside a neighbour's wider mask went too (-0.004 AssA on held-out
+            *driving-dense* seed 3, docs/BENCHMARKS.md). 0: every sliver kept.
         velocity_smoothing: weight of the new observation in the velocity estimate (0..1].
         whole_fraction: an observation touching another detection or the image border and smaller
             than this fraction of the track's last whole shape is partial (occluded or cut off): it
@@ -178,6 +184,9 @@ class TrackerConfig:
     motion: bool = _setting(True, "motion cues (median flow, velocity, shape) besides the flow warp", cli=True)
     fill_gaps: bool = _setting(True, "fill the frames a re-linked track was missed in", cli=True)
     duplicate_iou: float = _setting(0.7, "IoU above which a lower-scored detection is a duplicate", low=0.0, high=1.0)
+    min_kept_share: float = _setting(
+        0.3, "share of its pixels an overlapped detection must keep to be tracked", low=0.0, high=1.0
+    )
     velocity_smoothing: float = _setting(0.6, "weight of a new whole view in the velocity", low=1e-6, high=1.0)
     whole_fraction: float = _setting(0.9, "area share of a touching view that counts as whole", low=0.0, high=1.0)
     noise_fraction: float = _setting(0.7, "area share of a free view that counts as whole", low=0.0, high=1.0)

@@ -71,7 +71,9 @@ _REID_MIN_AREA = 30
 # its last (not the extension frames); 7: the assignment maximises the total score, no longer the
 # number of pairs first, and the pairs below tau compete in it at half their score
 # (leftover_weight 0.5), no longer in a second round; 8: near-duplicate detections of one score
-# (an imported file without scores) are suppressed in their canonical order, not in the file's.
+# (an imported file without scores) are suppressed in their canonical order, not in the file's, and
+# a detection overlapping ones scored higher that keeps under 0.3 of its pixels is dropped
+# (min_kept_share).
 CODE_VERSION = 8
 
 
@@ -300,9 +302,13 @@ class MaskTracker:
         order = canonical_order(masks, cats, scores)
         masks, cats, scores = [masks[i] for i in order], cats[order], scores[order]
         keep = suppress_duplicates(masks, scores, self.config.duplicate_iou)  # sorted: the order stays
-        masks, cats, scores = remove_overlaps([masks[i] for i in keep], scores[keep]), cats[keep], scores[keep]
-        nonempty = np.array([m.box is not None for m in masks], dtype=bool)
-        return _FrameDetections([m for m, k in zip(masks, nonempty) if k], cats[nonempty], scores[nonempty])
+        masks, cats, scores = [masks[i] for i in keep], cats[keep], scores[keep]
+        disjoint = remove_overlaps(masks, scores)
+        kept = np.array(
+            [d.box is not None and d.area >= self.config.min_kept_share * m.area for m, d in zip(masks, disjoint)],
+            dtype=bool,
+        )
+        return _FrameDetections([d for d, k in zip(disjoint, kept) if k], cats[kept], scores[kept])
 
     def _affinity(
         self, index: DetectionIndex, groups: np.ndarray, valid: np.ndarray | None
