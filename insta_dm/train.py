@@ -374,7 +374,7 @@ def _train(
         with output_errors(run):
             (run / "config.json").write_text(json.dumps(_record(cfg, world, amp, init), indent=2) + "\n")
     total = cfg.epochs * cfg.epoch_size
-    say(_start_report(cfg, world, amp, dataset, val, val_depth, step, last))
+    say(_start_report(cfg, world, amp, dataset, val, val_depth, val_crop, step, last))
     _warn_about_data(cfg, dataset, val, say)
     best = _Best(run, cfg.best_metric, say)
     draws = EpochDraws()
@@ -483,7 +483,15 @@ def _unwrapped(error: Exception) -> Exception:
 
 
 def _start_report(
-    cfg: TrainConfig, world: World, amp: bool, dataset, val, val_depth: Path | None, step: int, last: Path | None
+    cfg: TrainConfig,
+    world: World,
+    amp: bool,
+    dataset,
+    val,
+    val_depth: Path | None,
+    val_crop: Crop,
+    step: int,
+    last: Path | None,
 ) -> str:
     """The lines a run starts with: where it runs, what it trains on, how long it is."""
     total = cfg.epochs * cfg.epoch_size
@@ -494,7 +502,7 @@ def _start_report(
     snippets = f"{len(dataset)} train snippets ({len(dataset.sequences)} sequences)"
     snippets += f", {len(val) if val else 0} val snippets"
     if val_depth is not None:
-        snippets += f" with depth ground truth ({val_depth}; {_val_crop(cfg)} crop)"
+        snippets += f" with depth ground truth ({val_depth}; {val_crop} crop)"
     plan = (
         f"{cfg.epochs} epochs x {cfg.epoch_size} steps = {total} steps of {cfg.batch_size} snippets "
         f"at {cfg.height}x{cfg.width}"

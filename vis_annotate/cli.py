@@ -144,7 +144,8 @@ def _run_options(f):
         click.option(
             "--height",
             type=int,
-            help=f"[preset: {_by_preset('height', None)}] resize frames to this height (with --width); intrinsics follow",
+            help=f"[preset: {_by_preset('height', None)}] resize frames to this height (with --width); "
+            "intrinsics follow",
         ),
         click.option("--width", type=int, help=f"[preset: {_by_preset('width', None)}] resize frames to this width"),
         click.option(

@@ -7,14 +7,14 @@ the dataset's own class ids (see :mod:`vis_annotate.classes`).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from vis_annotate.masks import BoxedMask
 
-__all__ = ["Detections", "TrackedInstances", "TrackInfo", "TrackedSequence"]
+__all__ = ["Detections", "TrackedInstances", "TrackInfo", "TrackedSequence", "frame_runs"]
 
 
 def _check(masks: np.ndarray, *columns: np.ndarray) -> None:
@@ -160,3 +160,14 @@ class TrackedSequence(Sequence[TrackedInstances]):
             scores=np.array([score for _, _, _, score in items], dtype=np.float32),
             _boxed=tuple(m for m, _, _, _ in items),
         )
+
+
+def frame_runs(frames: Iterable[int]) -> list[list[int]]:
+    """Frame indices as inclusive runs of consecutive frames: ``[0, 1, 2, 5]`` -> ``[[0, 2], [5, 5]]``."""
+    out: list[list[int]] = []
+    for t in sorted(set(frames)):
+        if out and t == out[-1][1] + 1:
+            out[-1][1] = t
+        else:
+            out.append([t, t])
+    return out

@@ -245,8 +245,9 @@ def test_a_nan_loss_in_one_ddp_process_stops_every_process_with_the_same_line(da
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(tmp_path / "site")}
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert result.returncode != 0
-    assert "step 2: non-finite loss in process 1; training stopped" in result.stdout + result.stderr, result.stderr[-3000:]
-    assert "step 2: non-finite loss (loss = nan" in result.stdout + result.stderr
+    output = result.stdout + result.stderr
+    assert "step 2: non-finite loss in process 1; training stopped" in output, result.stderr[-3000:]
+    assert "step 2: non-finite loss (loss = nan" in output
     assert "gloo" not in result.stderr.lower() and "Connection" not in result.stderr, result.stderr[-3000:]
     assert [r["step"] for r in _rows(run_dir)] == [1]
 

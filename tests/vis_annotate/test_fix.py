@@ -321,7 +321,8 @@ def test_a_fragment_entry_names_the_earlier_track_by_its_new_id():
 
     entry = {
         "kind": "fragment", "track": 2, "frame": 12, "doubt": 0.5,
-        "message": "starts at frame 12, 10 frame(s) after track 1 was last seen 0.4 object sizes away: one object in two tracks?",
+        "message": "starts at frame 12, 10 frame(s) after track 1 was last seen 0.4 object sizes away: "
+        "one object in two tracks?",
         "detail": {"after": 1, "gap": 10, "distance": 0.4},
     }  # fmt: skip
     renamed = _fragment_renamed(entry, {(1, 2): 5})  # the earlier track, last seen at frame 2, is 5 now

@@ -19,10 +19,11 @@ from click.testing import CliRunner
 
 from vis_annotate.cli import main
 from vis_annotate.config import resolve_config
+from vis_annotate.instances import frame_runs
 from vis_annotate.run.runner import run
 from vis_annotate.synth import generate
 from vis_annotate.viewer import HOST, make_server, write_viewer
-from vis_annotate.viewer.data import mask_polygons, read_tracks_file, review_entries, runs
+from vis_annotate.viewer.data import mask_polygons, read_tracks_file, review_entries
 
 FRAMES, H, W = 8, 96, 320
 WITH_TRACKS_FILE = "seq0000"  # the fixture writes its own tracks.json and review list for this one,
@@ -119,8 +120,8 @@ def expand(runs_: list[list[int]] | None) -> list[int]:
 
 
 def test_runs():
-    assert runs([5, 0, 1, 2, 2]) == [[0, 2], [5, 5]]
-    assert runs([]) == []
+    assert frame_runs([5, 0, 1, 2, 2]) == [[0, 2], [5, 5]]
+    assert frame_runs([]) == []
 
 
 def test_mask_polygons_trace_pixel_centres_with_holes():

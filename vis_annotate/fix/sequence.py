@@ -35,7 +35,7 @@ import numpy as np
 
 from vis_annotate.classes import COCO_NAMES, DEFAULT_CLASS_MAP, mots_class_id
 from vis_annotate.fix.edits import Edit, EditError
-from vis_annotate.instances import TrackedSequence, TrackInfo
+from vis_annotate.instances import TrackedSequence, TrackInfo, frame_runs
 from vis_annotate.masks import BoxedMask
 from vis_annotate.writers.mots import split_object_id
 
@@ -66,13 +66,7 @@ class _Track:
 
 def _frames_text(frames: Sequence[int]) -> str:
     """``frame 3``, ``frames 0-4``, ``frames 0-4, 6-16`` (runs of consecutive frames)."""
-    runs: list[list[int]] = []
-    for t in sorted(frames):
-        if runs and t == runs[-1][1] + 1:
-            runs[-1][1] = t
-        else:
-            runs.append([t, t])
-    text = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)
+    text = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in frame_runs(frames))
     return f"frame {text}" if len(frames) == 1 else f"frames {text}"
 
 

@@ -263,7 +263,6 @@ def _annotate_here(
     def release(planned: PlannedSequence) -> None:
         # A finished sequence's lock goes with its done.json, not once the next one is linked: a
         # kill in between left it to block any later run from another host.
-        (state_dir(cfg.output, planned.name) / "failed.json").unlink(missing_ok=True)
         if (lock := held.pop(planned.name, None)) is not None:
             lock.release()
 

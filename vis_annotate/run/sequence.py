@@ -163,9 +163,8 @@ class _Annotation:
     def _pairs(self, ts: list[int], firsts: list[np.ndarray], seconds: list[np.ndarray]) -> list[PairFlows]:
         """The flows of the pairs (t - 1, t) for each t of ``ts``: read back from the cache, the rest
         computed in one batch."""
-        cached = [
-            self.timed("flow", self.cache.read, *self._flow_paths(t - 1), first.shape[:2]) for t, first in zip(ts, firsts)
-        ]
+        read = self.cache.read
+        cached = [self.timed("flow", read, *self._flow_paths(t - 1), first.shape[:2]) for t, first in zip(ts, firsts)]
         todo = [i for i, flows in enumerate(cached) if flows is None]
         computed = {}
         if todo:

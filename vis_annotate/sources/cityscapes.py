@@ -93,17 +93,17 @@ class CityscapesSource:
         # Each folder listed once: a city holds hundreds of snippets of 30 frames, and a plan asks
         # for every snippet of it (listing the city again for each took minutes).
         self._snippets: dict[Path, dict[str, list[Path]]] = {}
-        self._cameras: dict[Path, list[str]] = {}
+        self._cameras: dict[Path, frozenset[str]] = {}
 
     def _city(self, city_dir: Path) -> dict[str, list[Path]]:
         if city_dir not in self._snippets:
             self._snippets[city_dir] = _snippets(city_dir)
         return self._snippets[city_dir]
 
-    def _camera_names(self, folder: Path) -> list[str]:
-        """The sorted file names of a camera folder ([] if there is none)."""
+    def _camera_names(self, folder: Path) -> frozenset[str]:
+        """The file names of a camera folder (none if there is no folder)."""
         if folder not in self._cameras:
-            self._cameras[folder] = sorted(p.name for p in folder.iterdir()) if folder.is_dir() else []
+            self._cameras[folder] = frozenset(p.name for p in folder.iterdir()) if folder.is_dir() else frozenset()
         return self._cameras[folder]
 
     def names(self) -> list[str]:
@@ -147,16 +147,15 @@ class CityscapesSource:
         return ImageSequence(name, files, options=self.options, camera=camera, calibration=camera_file)
 
 
-def _camera_file(folder: Path, names: list[str], files: list[Path]) -> Path | None:
-    """The camera file of a frame of the snippet, else of another frame of its recording, else
-    None; ``names`` are the files in ``folder``, sorted."""
-    present = set(names)
+def _camera_file(folder: Path, names: frozenset[str], files: list[Path]) -> Path | None:
+    """The camera file of a frame of the snippet, else of another frame of its recording (the
+    first by name), else None; ``names`` are the files in ``folder``."""
     for p in files:
         candidate = f"{p.stem.removesuffix('_leftImg8bit')}_camera.json"
-        if candidate in present:
+        if candidate in names:
             return folder / candidate
     recording = files[0].stem.removesuffix("_leftImg8bit").rsplit("_", 1)[0]  # <city>_<seq>
-    others = [n for n in names if n.startswith(f"{recording}_") and n.endswith("_camera.json")]
+    others = sorted(n for n in names if n.startswith(f"{recording}_") and n.endswith("_camera.json"))
     return folder / others[0] if others else None
 
 

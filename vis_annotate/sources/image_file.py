@@ -12,6 +12,7 @@ unscaled in 16 bits should (PNG spec, 12.5): read by the high byte, a 12-bit fra
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -54,15 +55,19 @@ def _jpeg_complete(data: bytes) -> bool:
     return False
 
 
+def _png_chunks(data: bytes) -> Iterator[tuple[bytes, int, int]]:
+    """``(type, start of its data, end of the chunk)`` of each chunk of a PNG file, in order, as
+    far as the file's headers go (an end may lie past the file's: it was cut short)."""
+    pos = len(_PNG)
+    while pos + 8 <= len(data):
+        length, kind = int.from_bytes(data[pos : pos + 4], "big"), data[pos + 4 : pos + 8]
+        yield kind, pos + 8, pos + 12 + length  # length, type, data, CRC
+        pos += 12 + length
+
+
 def _png_complete(data: bytes) -> bool:
     """Whether the chunks of a PNG file reach its ``IEND`` chunk."""
-    pos, n = len(_PNG), len(data)
-    while pos + 8 <= n:
-        length, kind = int.from_bytes(data[pos : pos + 4], "big"), data[pos + 4 : pos + 8]
-        pos += 12 + length  # length, type, data, CRC
-        if kind == b"IEND":
-            return pos <= n
-    return False
+    return next((end <= len(data) for kind, _, end in _png_chunks(data) if kind == b"IEND"), False)
 
 
 # magic bytes -> (format, what ends it, whether the file reaches it)
@@ -105,15 +110,12 @@ def _png_significant_bits(data: bytes) -> int | None:
     if len(data) < 33 or data[12:16] != b"IHDR" or data[24] != 16:
         return None
     colour_channels = 1 if data[25] in (0, 4) else 3  # grey (+ alpha) / RGB (+ alpha)
-    pos = len(_PNG)
-    while pos + 8 <= len(data):
-        length, kind = int.from_bytes(data[pos : pos + 4], "big"), data[pos + 4 : pos + 8]
+    for kind, start, end in _png_chunks(data):
         if kind in (b"IDAT", b"IEND"):
             return None  # sBIT comes before the image data
         if kind == b"sBIT":
-            bits = max(data[pos + 8 : pos + 8 + min(length, colour_channels)], default=16)
+            bits = max(data[start : min(end - 4, start + colour_channels)], default=16)
             return bits if 0 < bits < 16 else None
-        pos += 12 + length
     return None
 
 

@@ -13,29 +13,19 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
+from vis_annotate.instances import frame_runs
 from vis_annotate.render import class_name, track_color
 
-__all__ = ["runs", "mask_polygons", "read_tracks_file", "review_entries", "track_summaries"]
+__all__ = ["mask_polygons", "read_tracks_file", "review_entries", "track_summaries"]
 
 log = logging.getLogger(__name__)
-
-
-def runs(frames: Iterable[int]) -> list[list[int]]:
-    """Sorted frame indices as inclusive runs: ``[0, 1, 2, 5]`` -> ``[[0, 2], [5, 5]]``."""
-    out: list[list[int]] = []
-    for t in sorted(set(frames)):
-        if out and t == out[-1][1] + 1:
-            out[-1][1] = t
-        else:
-            out.append([t, t])
-    return out
 
 
 def mask_polygons(mask: np.ndarray, tolerance: float = 0.5) -> list[list[int]]:
@@ -185,8 +175,8 @@ def track_summaries(
                 "length": len(frames),
                 "first": min(frames),
                 "last": max(frames),
-                "matched": runs(frames - (interpolated or set())),
-                "interpolated": None if interpolated is None else runs(interpolated),
+                "matched": frame_runs(frames - (interpolated or set())),
+                "interpolated": None if interpolated is None else frame_runs(interpolated),
                 "flagged": sorted(flagged.get(tid, ())),
             }
         )
