@@ -137,7 +137,7 @@ def evaluate() -> None:
     type=click.Path(),
     help="predicted depth .npy files (folder), or one [N, H, W] .npy with --kitti-raw",
 )
-@click.option("--checkpoint", type=click.Path(), help="a model (a .pt file or a run folder) instead of --pred")
+@click.option("--checkpoint", type=click.Path(), help="a model (a .pt file, a run folder or its checkpoints/) instead of --pred")
 @click.option(
     "--images", type=click.Path(), help="with --checkpoint and --gt: a vis-annotate dataset, frame folder or video"
 )
@@ -287,7 +287,12 @@ def evaluate_pose_command(pred, gt, align, snippet_length, segment_lengths, as_j
 
 
 @main.command(epilog=_examples("predict"))
-@click.option("--checkpoint", required=True, type=click.Path(), help="a RUN/checkpoints/*.pt file, or RUN (its newest)")
+@click.option(
+    "--checkpoint",
+    required=True,
+    type=click.Path(),
+    help="a RUN/checkpoints/*.pt file, or RUN or RUN/checkpoints (its newest)",
+)
 @click.option(
     "--input", "input_", required=True, type=click.Path(), help="a vis-annotate dataset, a folder of frames, or a video"
 )
